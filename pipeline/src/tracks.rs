@@ -1,0 +1,822 @@
+//! Track streams (DESIGN section 3.1): CSV or NDJSON bytes to [`TrackInput`], and back.
+//!
+//! A row is one observation `t, id, x, y, z`: time in seconds, a drone label, a position in
+//! metres in a world frame with z up. CSV needs a header row naming the columns, in any order;
+//! other columns are ignored. NDJSON has one JSON object per line with the same keys. Rows may
+//! come in any order. When there is no `id` column (or no `id` key), or every `id` is empty,
+//! the rows are unlabeled detections and the tracker assigns identities; an `id` empty on some
+//! rows and not on others is an error, since nothing would tell those rows apart.
+//!
+//! Every error names the line (1-based, as an editor shows it) and the field.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use serde::{Deserialize, Serialize};
+
+use crate::topology::cmp_labels;
+
+/// One observation: time (s) and position (m, world frame, z up).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrackPoint {
+    /// Time, seconds.
+    pub t: f64,
+    /// East, metres.
+    pub x: f64,
+    /// North, metres.
+    pub y: f64,
+    /// Up, metres.
+    pub z: f64,
+}
+
+/// The observations of one drone, in strictly increasing time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Track {
+    /// The drone's label.
+    pub id: String,
+    /// The observations, sorted by `t`, no two at the same time.
+    pub points: Vec<TrackPoint>,
+}
+
+/// Labeled tracks: one [`Track`] per drone, sorted by label ([`cmp_labels`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Tracks {
+    /// One track per drone.
+    pub tracks: Vec<Track>,
+}
+
+impl Tracks {
+    /// Number of observations over all drones.
+    pub fn point_count(&self) -> usize {
+        self.tracks.iter().map(|t| t.points.len()).sum()
+    }
+
+    /// The earliest and latest time over all drones, or `None` when there are no points.
+    pub fn time_span(&self) -> Option<(f64, f64)> {
+        let mut it = self.tracks.iter().flat_map(|t| t.points.iter().map(|p| p.t));
+        let first = it.next()?;
+        Some(it.fold((first, first), |(lo, hi), t| (lo.min(t), hi.max(t))))
+    }
+
+    /// The track of drone `id`.
+    pub fn get(&self, id: &str) -> Option<&Track> {
+        self.tracks.iter().find(|t| t.id == id)
+    }
+}
+
+/// Unlabeled detections: positions without identities, sorted by time.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Detections {
+    /// The detections, sorted by `t` (rows at the same time keep their input order).
+    pub points: Vec<TrackPoint>,
+}
+
+/// What a track stream holds.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TrackInput {
+    /// Every row carries a drone label.
+    Labeled(Tracks),
+    /// No row carries a label.
+    Unlabeled(Detections),
+}
+
+/// The two track-stream encodings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrackFormat {
+    /// Comma-separated values with a header row.
+    Csv,
+    /// One JSON object per line.
+    Ndjson,
+}
+
+impl TrackFormat {
+    /// Guesses the encoding from the content: NDJSON when the first non-blank character is `{`,
+    /// else CSV.
+    pub fn sniff(bytes: &[u8]) -> TrackFormat {
+        let body = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+        match body.iter().find(|b| !b.is_ascii_whitespace()) {
+            Some(b'{') => TrackFormat::Ndjson,
+            _ => TrackFormat::Csv,
+        }
+    }
+}
+
+/// Caps that protect the parser from inputs too large to analyse.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ParseLimits {
+    /// Most data rows accepted.
+    pub max_rows: usize,
+    /// Most distinct drone labels accepted.
+    pub max_drones: usize,
+}
+
+impl Default for ParseLimits {
+    /// 20 million rows (a 50-drone swarm at 30 Hz for over three hours) and 1000 drones.
+    fn default() -> Self {
+        ParseLimits {
+            max_rows: 20_000_000,
+            max_drones: 1000,
+        }
+    }
+}
+
+/// Why a track stream was refused. Lines are 1-based.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrackParseError {
+    /// The input holds nothing but whitespace.
+    #[error("the track stream is empty")]
+    Empty,
+    /// The first CSV line is data, not column names.
+    #[error("line 1: missing header: expected column names such as t,id,x,y,z, found {found:?}")]
+    MissingHeader {
+        /// The first line as read.
+        found: String,
+    },
+    /// A required column is not in the header (CSV) or a required key is absent (NDJSON).
+    #[error("line {line}: missing column {column:?} (columns: {found})")]
+    MissingColumn {
+        /// Line of the header, or of the NDJSON object.
+        line: usize,
+        /// The column that is required.
+        column: &'static str,
+        /// The columns or keys that were found, comma-separated.
+        found: String,
+    },
+    /// A column name appears twice in the header.
+    #[error("line 1: column {column:?} appears twice in the header")]
+    DuplicateColumn {
+        /// The repeated name.
+        column: String,
+    },
+    /// A CSV row has a different number of fields than the header.
+    #[error("line {line}: {found} fields, but the header has {expected}")]
+    FieldCount {
+        /// The row's line.
+        line: usize,
+        /// Fields in the header.
+        expected: usize,
+        /// Fields in the row.
+        found: usize,
+    },
+    /// A field that must be a number is not one.
+    #[error("line {line}, field {field:?}: {value:?} is not a number")]
+    NotANumber {
+        /// The row's line.
+        line: usize,
+        /// The field.
+        field: &'static str,
+        /// The text found.
+        value: String,
+    },
+    /// A numeric field is NaN or infinite.
+    #[error("line {line}, field {field:?}: {value:?} is not finite")]
+    NotFinite {
+        /// The row's line.
+        line: usize,
+        /// The field.
+        field: &'static str,
+        /// The text found.
+        value: String,
+    },
+    /// An `id` has a type other than string or integer (NDJSON).
+    #[error("line {line}, field \"id\": {value} is not a string or an integer")]
+    BadId {
+        /// The row's line.
+        line: usize,
+        /// The JSON value found.
+        value: String,
+    },
+    /// Some rows carry a label and others do not.
+    #[error(
+        "line {unlabeled_line}, field \"id\": empty, but line {labeled_line} has an id; \
+         either every row carries an id or none does"
+    )]
+    MixedIds {
+        /// A row with a label.
+        labeled_line: usize,
+        /// A row without one.
+        unlabeled_line: usize,
+    },
+    /// The same drone is observed twice at the same time.
+    #[error("line {line}: drone {drone:?} already has a point at t = {t} (line {first_line})")]
+    DuplicateSample {
+        /// The drone.
+        drone: String,
+        /// The time, seconds.
+        t: f64,
+        /// The first row.
+        first_line: usize,
+        /// The repeated row.
+        line: usize,
+    },
+    /// The input has a header but no data rows.
+    #[error("the track stream has no data rows")]
+    NoRows,
+    /// More rows than [`ParseLimits::max_rows`].
+    #[error("line {line}: more than {limit} rows")]
+    TooManyRows {
+        /// The cap.
+        limit: usize,
+        /// The first row past it.
+        line: usize,
+    },
+    /// More distinct labels than [`ParseLimits::max_drones`].
+    #[error("line {line}: more than {limit} distinct drones")]
+    TooManyDrones {
+        /// The cap.
+        limit: usize,
+        /// The row that named one drone too many.
+        line: usize,
+    },
+    /// A field or line is not valid UTF-8.
+    #[error("line {line}: not valid UTF-8")]
+    NotUtf8 {
+        /// The line.
+        line: usize,
+    },
+    /// The CSV is malformed (for example an unterminated quote).
+    #[error("line {line}: malformed CSV: {message}")]
+    Csv {
+        /// The line where the reader stopped.
+        line: usize,
+        /// What the reader said.
+        message: String,
+    },
+    /// An NDJSON line is not a JSON object.
+    #[error("line {line}: {message}")]
+    Json {
+        /// The line.
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Parses a track stream, CSV or NDJSON as [`TrackFormat::sniff`] decides.
+///
+/// # Errors
+/// A [`TrackParseError`] naming the first line and field that is wrong.
+pub fn parse_tracks(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, TrackParseError> {
+    match TrackFormat::sniff(bytes) {
+        TrackFormat::Csv => parse_csv(bytes, limits),
+        TrackFormat::Ndjson => parse_ndjson(bytes, limits),
+    }
+}
+
+/// The required numeric columns, in the order they are reported.
+const NUMERIC: [&str; 4] = ["t", "x", "y", "z"];
+
+/// Parses CSV with a header row (section 3.1).
+///
+/// # Errors
+/// A [`TrackParseError`] naming the first line and field that is wrong.
+pub fn parse_csv(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, TrackParseError> {
+    let body = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+    if body.iter().all(u8::is_ascii_whitespace) {
+        return Err(TrackParseError::Empty);
+    }
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(body);
+    let mut records = reader.byte_records();
+    let csv_error = |e: csv::Error| TrackParseError::Csv {
+        line: e.position().map_or(0, |p| p.line() as usize),
+        message: e.to_string(),
+    };
+    let header = match records.next() {
+        Some(r) => r.map_err(csv_error)?,
+        None => return Err(TrackParseError::Empty),
+    };
+    let names: Vec<String> = header
+        .iter()
+        .map(|f| {
+            std::str::from_utf8(f)
+                .map(|s| s.trim().to_ascii_lowercase())
+                .map_err(|_| TrackParseError::NotUtf8 { line: 1 })
+        })
+        .collect::<Result<_, _>>()?;
+    if names.iter().all(|n| n.parse::<f64>().is_ok()) {
+        return Err(TrackParseError::MissingHeader {
+            found: names.join(","),
+        });
+    }
+    for (i, n) in names.iter().enumerate() {
+        if !n.is_empty() && names[..i].contains(n) {
+            return Err(TrackParseError::DuplicateColumn { column: n.clone() });
+        }
+    }
+    let column = |name: &str| names.iter().position(|n| n == name);
+    let mut numeric = [0usize; 4];
+    for (slot, name) in numeric.iter_mut().zip(NUMERIC) {
+        *slot = column(name).ok_or_else(|| TrackParseError::MissingColumn {
+            line: 1,
+            column: name,
+            found: names.join(","),
+        })?;
+    }
+    let id_col = column("id");
+
+    let mut rows = RowCollector::new(limits);
+    for record in records {
+        let record = record.map_err(csv_error)?;
+        let line = record.position().map_or(0, |p| p.line() as usize);
+        if record.len() == 1 && record.get(0).is_some_and(<[u8]>::is_empty) {
+            continue; // a blank line
+        }
+        if record.len() != names.len() {
+            return Err(TrackParseError::FieldCount {
+                line,
+                expected: names.len(),
+                found: record.len(),
+            });
+        }
+        let text = |i: usize| {
+            std::str::from_utf8(record.get(i).unwrap_or_default())
+                .map_err(|_| TrackParseError::NotUtf8 { line })
+        };
+        let mut values = [0.0f64; 4];
+        for ((value, &col), name) in values.iter_mut().zip(&numeric).zip(NUMERIC) {
+            *value = number(text(col)?, line, name)?;
+        }
+        let id = match id_col {
+            Some(c) => Some(text(c)?).filter(|s| !s.is_empty()).map(str::to_string),
+            None => None,
+        };
+        let [t, x, y, z] = values;
+        rows.push(line, id, TrackPoint { t, x, y, z })?;
+    }
+    rows.finish()
+}
+
+/// Parses NDJSON: one object per non-blank line with keys `t`, `x`, `y`, `z` (numbers) and
+/// optionally `id` (string, integer, or null).
+///
+/// # Errors
+/// A [`TrackParseError`] naming the first line and field that is wrong.
+pub fn parse_ndjson(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, TrackParseError> {
+    let body = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+    if body.iter().all(u8::is_ascii_whitespace) {
+        return Err(TrackParseError::Empty);
+    }
+    let mut rows = RowCollector::new(limits);
+    for (i, raw) in body.split(|&b| b == b'\n').enumerate() {
+        let line = i + 1;
+        let text = std::str::from_utf8(raw).map_err(|_| TrackParseError::NotUtf8 { line })?;
+        let text = text.trim();
+        if text.is_empty() {
+            continue;
+        }
+        let value: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| TrackParseError::Json {
+                line,
+                message: format!("not valid JSON: {e}"),
+            })?;
+        let serde_json::Value::Object(map) = value else {
+            return Err(TrackParseError::Json {
+                line,
+                message: "expected a JSON object with keys t, id, x, y, z".into(),
+            });
+        };
+        let mut values = [0.0f64; 4];
+        for (value, name) in values.iter_mut().zip(NUMERIC) {
+            *value = match map.get(name) {
+                Some(serde_json::Value::Number(n)) => n.as_f64().ok_or_else(|| {
+                    TrackParseError::NotFinite {
+                        line,
+                        field: name,
+                        value: n.to_string(),
+                    }
+                })?,
+                Some(other) => {
+                    return Err(TrackParseError::NotANumber {
+                        line,
+                        field: name,
+                        value: match other {
+                            serde_json::Value::String(s) => s.clone(),
+                            v => v.to_string(),
+                        },
+                    });
+                }
+                None => {
+                    return Err(TrackParseError::MissingColumn {
+                        line,
+                        column: name,
+                        found: map.keys().cloned().collect::<Vec<_>>().join(","),
+                    });
+                }
+            };
+        }
+        let id = match map.get("id") {
+            None | Some(serde_json::Value::Null) => None,
+            Some(serde_json::Value::String(s)) => Some(s.trim().to_string()).filter(|s| !s.is_empty()),
+            Some(serde_json::Value::Number(n)) if n.is_i64() || n.is_u64() => Some(n.to_string()),
+            Some(other) => {
+                return Err(TrackParseError::BadId {
+                    line,
+                    value: other.to_string(),
+                });
+            }
+        };
+        let [t, x, y, z] = values;
+        rows.push(line, id, TrackPoint { t, x, y, z })?;
+    }
+    rows.finish()
+}
+
+/// Parses a finite number, naming the line and field when it is not one.
+fn number(text: &str, line: usize, field: &'static str) -> Result<f64, TrackParseError> {
+    let v: f64 = text.parse().map_err(|_| TrackParseError::NotANumber {
+        line,
+        field,
+        value: text.to_string(),
+    })?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(TrackParseError::NotFinite {
+            line,
+            field,
+            value: text.to_string(),
+        })
+    }
+}
+
+/// The rules both encodings share: caps, all-or-none labels, duplicate samples, grouping.
+struct RowCollector {
+    limits: ParseLimits,
+    rows: usize,
+    first_labeled: Option<usize>,
+    first_unlabeled: Option<usize>,
+    labeled: BTreeMap<String, Vec<(TrackPoint, usize)>>,
+    unlabeled: Vec<TrackPoint>,
+}
+
+impl RowCollector {
+    fn new(limits: ParseLimits) -> Self {
+        RowCollector {
+            limits,
+            rows: 0,
+            first_labeled: None,
+            first_unlabeled: None,
+            labeled: BTreeMap::new(),
+            unlabeled: Vec::new(),
+        }
+    }
+
+    fn push(
+        &mut self,
+        line: usize,
+        id: Option<String>,
+        point: TrackPoint,
+    ) -> Result<(), TrackParseError> {
+        self.rows += 1;
+        if self.rows > self.limits.max_rows {
+            return Err(TrackParseError::TooManyRows {
+                limit: self.limits.max_rows,
+                line,
+            });
+        }
+        match id {
+            Some(id) => {
+                if let Some(unlabeled_line) = self.first_unlabeled {
+                    return Err(TrackParseError::MixedIds {
+                        labeled_line: line,
+                        unlabeled_line,
+                    });
+                }
+                self.first_labeled.get_or_insert(line);
+                if !self.labeled.contains_key(&id) && self.labeled.len() >= self.limits.max_drones
+                {
+                    return Err(TrackParseError::TooManyDrones {
+                        limit: self.limits.max_drones,
+                        line,
+                    });
+                }
+                self.labeled.entry(id).or_default().push((point, line));
+            }
+            None => {
+                if let Some(labeled_line) = self.first_labeled {
+                    return Err(TrackParseError::MixedIds {
+                        labeled_line,
+                        unlabeled_line: line,
+                    });
+                }
+                self.first_unlabeled.get_or_insert(line);
+                self.unlabeled.push(point);
+            }
+        }
+        Ok(())
+    }
+
+    fn finish(self) -> Result<TrackInput, TrackParseError> {
+        if self.rows == 0 {
+            return Err(TrackParseError::NoRows);
+        }
+        if self.first_unlabeled.is_some() {
+            let mut points = self.unlabeled;
+            points.sort_by(|a, b| a.t.total_cmp(&b.t));
+            return Ok(TrackInput::Unlabeled(Detections { points }));
+        }
+        let mut tracks = Vec::with_capacity(self.labeled.len());
+        for (id, mut rows) in self.labeled {
+            rows.sort_by(|a, b| a.0.t.total_cmp(&b.0.t).then(a.1.cmp(&b.1)));
+            if let Some(w) = rows.windows(2).find(|w| w[0].0.t == w[1].0.t) {
+                return Err(TrackParseError::DuplicateSample {
+                    drone: id,
+                    t: w[1].0.t,
+                    first_line: w[0].1,
+                    line: w[1].1,
+                });
+            }
+            tracks.push(Track {
+                id,
+                points: rows.into_iter().map(|(p, _)| p).collect(),
+            });
+        }
+        tracks.sort_by(|a, b| cmp_labels(&a.id, &b.id));
+        Ok(TrackInput::Labeled(Tracks { tracks }))
+    }
+}
+
+/// Decimal places written for time (1 µs).
+const T_DECIMALS: usize = 6;
+/// Decimal places written for positions (0.1 mm).
+const XYZ_DECIMALS: usize = 4;
+
+/// Writes labeled tracks as CSV `t,id,x,y,z`, rows ordered by time, then by label.
+pub fn tracks_to_csv(tracks: &Tracks) -> String {
+    let mut out = String::from("t,id,x,y,z\n");
+    for (id, p) in rows_in_time_order(tracks) {
+        let _ = writeln!(
+            out,
+            "{:.T_DECIMALS$},{},{:.XYZ_DECIMALS$},{:.XYZ_DECIMALS$},{:.XYZ_DECIMALS$}",
+            p.t,
+            csv_field(id),
+            p.x,
+            p.y,
+            p.z
+        );
+    }
+    out
+}
+
+/// Writes labeled tracks as NDJSON, rows ordered by time, then by label.
+pub fn tracks_to_ndjson(tracks: &Tracks) -> String {
+    let mut out = String::new();
+    for (id, p) in rows_in_time_order(tracks) {
+        let _ = writeln!(
+            out,
+            "{{\"t\":{:.T_DECIMALS$},\"id\":{},\"x\":{:.XYZ_DECIMALS$},\"y\":{:.XYZ_DECIMALS$},\"z\":{:.XYZ_DECIMALS$}}}",
+            p.t,
+            serde_json::Value::String(id.to_string()),
+            p.x,
+            p.y,
+            p.z
+        );
+    }
+    out
+}
+
+/// Writes unlabeled detections as CSV `t,x,y,z`, in their stored order.
+pub fn detections_to_csv(detections: &Detections) -> String {
+    let mut out = String::from("t,x,y,z\n");
+    for p in &detections.points {
+        let _ = writeln!(
+            out,
+            "{:.T_DECIMALS$},{:.XYZ_DECIMALS$},{:.XYZ_DECIMALS$},{:.XYZ_DECIMALS$}",
+            p.t, p.x, p.y, p.z
+        );
+    }
+    out
+}
+
+/// Writes unlabeled detections as NDJSON, in their stored order.
+pub fn detections_to_ndjson(detections: &Detections) -> String {
+    let mut out = String::new();
+    for p in &detections.points {
+        let _ = writeln!(
+            out,
+            "{{\"t\":{:.T_DECIMALS$},\"x\":{:.XYZ_DECIMALS$},\"y\":{:.XYZ_DECIMALS$},\"z\":{:.XYZ_DECIMALS$}}}",
+            p.t, p.x, p.y, p.z
+        );
+    }
+    out
+}
+
+/// Every (label, point), ordered by time and then by the tracks' order.
+fn rows_in_time_order(tracks: &Tracks) -> Vec<(&str, &TrackPoint)> {
+    let mut rows: Vec<(usize, &str, &TrackPoint)> = tracks
+        .tracks
+        .iter()
+        .enumerate()
+        .flat_map(|(k, tr)| tr.points.iter().map(move |p| (k, tr.id.as_str(), p)))
+        .collect();
+    rows.sort_by(|a, b| a.2.t.total_cmp(&b.2.t).then(a.0.cmp(&b.0)));
+    rows.into_iter().map(|(_, id, p)| (id, p)).collect()
+}
+
+/// Quotes a CSV field when it needs it.
+fn csv_field(s: &str) -> std::borrow::Cow<'_, str> {
+    if s.contains([',', '"', '\n', '\r']) || s.trim() != s {
+        format!("\"{}\"", s.replace('"', "\"\"")).into()
+    } else {
+        s.into()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<TrackInput, TrackParseError> {
+        parse_tracks(text.as_bytes(), ParseLimits::default())
+    }
+
+    fn labeled(text: &str) -> Tracks {
+        match parse(text) {
+            Ok(TrackInput::Labeled(t)) => t,
+            other => panic!("expected labeled tracks, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn columns_in_any_order_rows_in_any_order_extra_columns_ignored() {
+        let t = labeled(
+            "z,quality,id,y,x,t\n0.5,9,b,2,1,1.0\n0.5,9,a,0,0,1.0\n0.6,9,a,0,0,0.5\n\n0.7,9,10,1,1,0\n",
+        );
+        let ids: Vec<&str> = t.tracks.iter().map(|t| t.id.as_str()).collect();
+        assert_eq!(ids, ["10", "a", "b"]);
+        let a = t.get("a").unwrap();
+        assert_eq!(a.points.len(), 2);
+        assert_eq!(a.points[0], TrackPoint { t: 0.5, x: 0.0, y: 0.0, z: 0.6 });
+        assert_eq!(t.get("b").unwrap().points[0].x, 1.0);
+        assert_eq!(t.point_count(), 4);
+        assert_eq!(t.time_span(), Some((0.0, 1.0)));
+    }
+
+    #[test]
+    fn header_names_are_case_and_space_insensitive_and_bom_is_skipped() {
+        let t = labeled("\u{feff} T , ID ,X,Y,Z\n0,1,0,0,0\n");
+        assert_eq!(t.tracks[0].id, "1");
+    }
+
+    #[test]
+    fn no_id_column_or_all_empty_ids_mean_unlabeled() {
+        for text in ["t,x,y,z\n1,0,0,0\n0,1,1,1\n", "t,id,x,y,z\n1,,0,0,0\n0,,1,1,1\n"] {
+            match parse(text).unwrap() {
+                TrackInput::Unlabeled(d) => {
+                    assert_eq!(d.points.len(), 2);
+                    assert_eq!(d.points[0].t, 0.0, "sorted by time");
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+    }
+
+    fn check_err(text: &str, expected: &str) {
+        let err = parse(text).expect_err(text);
+        assert_eq!(err.to_string(), expected, "{text:?}");
+    }
+
+    #[test]
+    fn errors_name_the_line_and_field() {
+        check_err("", "the track stream is empty");
+        check_err("  \n", "the track stream is empty");
+        check_err("t,id,x,y,z\n", "the track stream has no data rows");
+        check_err(
+            "0,1,0,0,0\n",
+            "line 1: missing header: expected column names such as t,id,x,y,z, found \"0,1,0,0,0\"",
+        );
+        check_err(
+            "t,id,x,y\n0,1,0,0\n",
+            "line 1: missing column \"z\" (columns: t,id,x,y)",
+        );
+        check_err("t,x,x,y,z\n", "line 1: column \"x\" appears twice in the header");
+        check_err(
+            "t,id,x,y,z\n0,1,0,0,0\n1,1,abc,0,0\n",
+            "line 3, field \"x\": \"abc\" is not a number",
+        );
+        check_err(
+            "t,id,x,y,z\n0,1,0,0,NaN\n",
+            "line 2, field \"z\": \"NaN\" is not finite",
+        );
+        check_err(
+            "t,id,x,y,z\n0,1,0,inf,0\n",
+            "line 2, field \"y\": \"inf\" is not finite",
+        );
+        check_err("t,id,x,y,z\n0,1,0,0\n", "line 2: 4 fields, but the header has 5");
+        check_err(
+            "t,id,x,y,z\n0,1,0,0,0\n1,,0,0,0\n",
+            "line 3, field \"id\": empty, but line 2 has an id; either every row carries an id or none does",
+        );
+        check_err(
+            "t,id,x,y,z\n0,,0,0,0\n1,7,0,0,0\n",
+            "line 2, field \"id\": empty, but line 3 has an id; either every row carries an id or none does",
+        );
+        check_err(
+            "t,id,x,y,z\n0.5,1,0,0,0\n0,2,0,0,0\n0.5,1,1,0,0\n",
+            "line 4: drone \"1\" already has a point at t = 0.5 (line 2)",
+        );
+        check_err("t,id,x,y,z\n0,\"1,0,0,0\n", "line 2: 2 fields, but the header has 5");
+    }
+
+    #[test]
+    fn caps_on_rows_and_drones() {
+        let limits = ParseLimits { max_rows: 2, max_drones: 10 };
+        let err = parse_tracks(b"t,id,x,y,z\n0,1,0,0,0\n1,1,0,0,0\n2,1,0,0,0\n", limits)
+            .unwrap_err();
+        assert_eq!(err, TrackParseError::TooManyRows { limit: 2, line: 4 });
+        let limits = ParseLimits { max_rows: 100, max_drones: 2 };
+        let err = parse_tracks(b"t,id,x,y,z\n0,1,0,0,0\n0,2,0,0,0\n1,2,0,0,0\n0,3,0,0,0\n", limits)
+            .unwrap_err();
+        assert_eq!(err, TrackParseError::TooManyDrones { limit: 2, line: 5 });
+    }
+
+    #[test]
+    fn ndjson_is_accepted_with_string_or_integer_ids() {
+        let t = labeled(
+            "{\"t\":0.5,\"id\":\"a\",\"x\":1,\"y\":2,\"z\":3}\n\n{\"id\":7,\"t\":0,\"x\":0,\"y\":0,\"z\":0,\"extra\":true}\n",
+        );
+        assert_eq!(t.tracks.len(), 2);
+        assert_eq!(t.tracks[0].id, "7");
+        assert_eq!(t.get("a").unwrap().points[0], TrackPoint { t: 0.5, x: 1.0, y: 2.0, z: 3.0 });
+        match parse("{\"t\":0,\"x\":0,\"y\":0,\"z\":0}\n{\"t\":1,\"id\":null,\"x\":0,\"y\":0,\"z\":0}\n")
+            .unwrap()
+        {
+            TrackInput::Unlabeled(d) => assert_eq!(d.points.len(), 2),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn ndjson_errors_name_the_line_and_field() {
+        check_err(
+            "{\"t\":0,\"id\":1,\"x\":0,\"y\":0,\"z\":0}\n{\"t\":0,\"id\":1,\"x\":\"a\",\"y\":0,\"z\":0}\n",
+            "line 2, field \"x\": \"a\" is not a number",
+        );
+        check_err(
+            "{\"t\":0,\"id\":1,\"x\":0,\"y\":0}\n",
+            "line 1: missing column \"z\" (columns: id,t,x,y)",
+        );
+        check_err(
+            "{\"t\":0,\"id\":1.5,\"x\":0,\"y\":0,\"z\":0}\n",
+            "line 1, field \"id\": 1.5 is not a string or an integer",
+        );
+        let err = parse("{\"t\":0,\"id\":1,\"x\":0,\"y\":0,\"z\":0}\n{\"t\":1,\n").unwrap_err();
+        assert!(matches!(err, TrackParseError::Json { line: 2, .. }), "{err}");
+        let err = parse("{\"t\":0,\"id\":1,\"x\":0,\"y\":0,\"z\":0}\n[1,2]\n").unwrap_err();
+        assert!(matches!(err, TrackParseError::Json { line: 2, .. }), "{err}");
+    }
+
+    #[test]
+    fn writers_round_trip() {
+        let tracks = labeled("t,id,x,y,z\n0,b,1.25,2,3\n0,\"a,1\",0,0,0.5\n0.1,b,1.5,2,3\n");
+        let csv = tracks_to_csv(&tracks);
+        assert_eq!(labeled(&csv), tracks);
+        assert_eq!(labeled(&tracks_to_ndjson(&tracks)), tracks);
+        assert!(csv.starts_with("t,id,x,y,z\n0.000000,\"a,1\",0.0000,0.0000,0.5000\n"), "{csv}");
+        let det = Detections {
+            points: vec![TrackPoint { t: 0.0, x: 1.0, y: 2.0, z: 3.0 }],
+        };
+        for text in [detections_to_csv(&det), detections_to_ndjson(&det)] {
+            assert_eq!(parse(&text).unwrap(), TrackInput::Unlabeled(det.clone()));
+        }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..300)) {
+            let _ = parse_tracks(&bytes, ParseLimits::default());
+        }
+
+        #[test]
+        fn arbitrary_text_rows_never_panic(body in "[0-9a-z,.\"{}:\n -]{0,200}") {
+            let _ = parse_tracks(format!("t,id,x,y,z\n{body}").as_bytes(), ParseLimits::default());
+            let _ = parse_tracks(format!("{{{body}").as_bytes(), ParseLimits::default());
+        }
+
+        #[test]
+        fn shuffled_rows_parse_to_the_same_tracks(
+            points in proptest::collection::vec((0u32..50, 0u8..4, -100i32..100), 1..60),
+            seed in 0u64..1000,
+        ) {
+            let mut seen = std::collections::BTreeSet::new();
+            let mut rows: Vec<String> = points
+                .iter()
+                .filter(|(t, id, _)| seen.insert((*t, *id)))
+                .map(|(t, id, x)| format!("{},{},{},0,1", f64::from(*t) * 0.1, id, x))
+                .collect();
+            let forward = labeled(&format!("t,id,x,y,z\n{}\n", rows.join("\n")));
+            // A deterministic shuffle.
+            let n = rows.len();
+            for i in 0..n {
+                let j = (seed as usize).wrapping_mul(31).wrapping_add(i * 17) % n;
+                rows.swap(i, j);
+            }
+            let shuffled = labeled(&format!("t,id,x,y,z\n{}\n", rows.join("\n")));
+            proptest::prop_assert_eq!(forward, shuffled);
+        }
+    }
+}
