@@ -123,8 +123,8 @@ pub fn evaluate(found: &Findings, truth: &Truth, start_s: f64, end_s: f64) -> Ev
         start_s,
         end_s,
     );
-    let segments = (!truth.segments.is_empty())
-        .then(|| score_segments(&found.segments, &truth.segments));
+    let segments =
+        (!truth.segments.is_empty()).then(|| score_segments(&found.segments, &truth.segments));
     let edges = match &segments {
         Some(s) => s.edges,
         None => score_edges(&found.edges, &truth.edges),
@@ -226,7 +226,14 @@ fn edge_score(tp: usize, fp: usize, fn_: usize) -> EdgeScore {
     } else {
         0.0
     };
-    EdgeScore { tp, fp, fn_, precision, recall, f1 }
+    EdgeScore {
+        tp,
+        fp,
+        fn_,
+        precision,
+        recall,
+        f1,
+    }
 }
 
 /// Scores each truth segment against the found segment that overlaps it most (links summed over
@@ -279,7 +286,13 @@ mod tests {
         span: (f64, f64),
     ) -> TurnScore {
         let drones: Vec<String> = drones.iter().map(|s| s.to_string()).collect();
-        score_turns(detected.iter().copied(), truth.iter().copied(), &drones, span.0, span.1)
+        score_turns(
+            detected.iter().copied(),
+            truth.iter().copied(),
+            &drones,
+            span.0,
+            span.1,
+        )
     }
 
     #[test]
@@ -289,14 +302,23 @@ mod tests {
         let s = turns(&[("1", 12.1)], &[("1", 10.0)], &["1"], (0.0, 20.0));
         assert_eq!((s.tp, s.fp, s.fn_), (0, 1, 1));
         let s = turns(&[("1", 7.9)], &[("1", 10.0)], &["1"], (0.0, 20.0));
-        assert_eq!((s.tp, s.fp, s.fn_), (0, 1, 1), "the window holds on both sides");
+        assert_eq!(
+            (s.tp, s.fp, s.fn_),
+            (0, 1, 1),
+            "the window holds on both sides"
+        );
         let s = turns(&[("1", 12.0)], &[("1", 10.0)], &["1"], (0.0, 20.0));
         assert_eq!(s.tp, 1, "exactly 2 s matches");
     }
 
     #[test]
     fn each_truth_turn_matches_once() {
-        let s = turns(&[("1", 9.5), ("1", 10.5)], &[("1", 10.0)], &["1"], (0.0, 20.0));
+        let s = turns(
+            &[("1", 9.5), ("1", 10.5)],
+            &[("1", 10.0)],
+            &["1"],
+            (0.0, 20.0),
+        );
         assert_eq!((s.tp, s.fp, s.fn_), (1, 1, 0));
         assert_eq!(s.precision, 0.5);
         assert_eq!(s.recall, 1.0);
@@ -305,7 +327,12 @@ mod tests {
     #[test]
     fn the_matching_is_maximal_not_nearest_first() {
         // Nearest-first would pair 11.0 with 10.5 and leave both others unmatched.
-        let s = turns(&[("1", 9.0), ("1", 11.0)], &[("1", 10.5), ("1", 12.9)], &["1"], (0.0, 20.0));
+        let s = turns(
+            &[("1", 9.0), ("1", 11.0)],
+            &[("1", 10.5), ("1", 12.9)],
+            &["1"],
+            (0.0, 20.0),
+        );
         assert_eq!(s.tp, 2);
     }
 
@@ -348,12 +375,19 @@ mod tests {
 
     #[test]
     fn edges_are_compared_undirected() {
-        let s = score_edges(&e(&[("2", "1"), ("1", "3"), ("3", "4")]), &e(&[("1", "2"), ("1", "3"), ("1", "4")]));
+        let s = score_edges(
+            &e(&[("2", "1"), ("1", "3"), ("3", "4")]),
+            &e(&[("1", "2"), ("1", "3"), ("1", "4")]),
+        );
         assert_eq!((s.tp, s.fp, s.fn_), (2, 1, 1));
         assert!((s.precision - 2.0 / 3.0).abs() < 1e-12);
         assert!((s.f1 - 2.0 / 3.0).abs() < 1e-12);
         let s = score_edges(&e(&[("1", "2"), ("2", "1")]), &e(&[("1", "2")]));
-        assert_eq!((s.tp, s.fp, s.f1), (1, 0, 1.0), "a repeated link counts once");
+        assert_eq!(
+            (s.tp, s.fp, s.f1),
+            (1, 0, 1.0),
+            "a repeated link counts once"
+        );
         let s = score_edges(&[], &e(&[("1", "2")]));
         assert_eq!(s.f1, 0.0);
     }
@@ -361,12 +395,32 @@ mod tests {
     #[test]
     fn segments_score_against_the_overlapping_found_segment() {
         let truth = vec![
-            TruthSegment { start_s: 0.0, end_s: 100.0, topology: Topology::Ring, edges: e(&[("1", "2"), ("2", "3"), ("3", "1")]) },
-            TruthSegment { start_s: 100.0, end_s: 200.0, topology: Topology::Line, edges: e(&[("1", "2"), ("2", "3")]) },
+            TruthSegment {
+                start_s: 0.0,
+                end_s: 100.0,
+                topology: Topology::Ring,
+                edges: e(&[("1", "2"), ("2", "3"), ("3", "1")]),
+            },
+            TruthSegment {
+                start_s: 100.0,
+                end_s: 200.0,
+                topology: Topology::Line,
+                edges: e(&[("1", "2"), ("2", "3")]),
+            },
         ];
         let found = vec![
-            FoundSegment { start_s: 0.0, end_s: 120.0, topology: Topology::Ring, edges: e(&[("1", "2"), ("2", "3"), ("3", "1")]) },
-            FoundSegment { start_s: 120.0, end_s: 200.0, topology: Topology::Line, edges: e(&[("1", "2"), ("2", "3")]) },
+            FoundSegment {
+                start_s: 0.0,
+                end_s: 120.0,
+                topology: Topology::Ring,
+                edges: e(&[("1", "2"), ("2", "3"), ("3", "1")]),
+            },
+            FoundSegment {
+                start_s: 120.0,
+                end_s: 200.0,
+                topology: Topology::Line,
+                edges: e(&[("1", "2"), ("2", "3")]),
+            },
         ];
         let s = score_segments(&found, &truth);
         assert_eq!((s.edges.tp, s.edges.fp, s.edges.fn_), (5, 0, 0));

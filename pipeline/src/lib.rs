@@ -22,4 +22,3 @@ pub mod truth;
 pub use topology::{Edge, Topology};
 pub use tracks::{Detections, Track, TrackInput, TrackPoint, Tracks};
 pub use truth::Truth;
-

@@ -71,7 +71,9 @@ impl FromStr for Topology {
         Topology::ALL
             .into_iter()
             .find(|t| t.as_str() == s)
-            .ok_or_else(|| UnknownTopology { name: s.to_string() })
+            .ok_or_else(|| UnknownTopology {
+                name: s.to_string(),
+            })
     }
 }
 
@@ -245,7 +247,10 @@ mod tests {
 
     #[test]
     fn classifies_the_templates() {
-        check(&[("1", "2"), ("1", "3"), ("1", "4"), ("1", "5")], Topology::Star);
+        check(
+            &[("1", "2"), ("1", "3"), ("1", "4"), ("1", "5")],
+            Topology::Star,
+        );
         // The paper's (1,4,4): a hub with four arms of two.
         check(
             &[
@@ -260,10 +265,23 @@ mod tests {
             ],
             Topology::Star,
         );
-        check(&[("1", "2"), ("2", "3"), ("3", "4"), ("4", "5")], Topology::Line);
-        check(&[("1", "2"), ("2", "3"), ("3", "4"), ("4", "1")], Topology::Ring);
         check(
-            &[("1", "2"), ("1", "3"), ("2", "4"), ("2", "5"), ("3", "6"), ("3", "7")],
+            &[("1", "2"), ("2", "3"), ("3", "4"), ("4", "5")],
+            Topology::Line,
+        );
+        check(
+            &[("1", "2"), ("2", "3"), ("3", "4"), ("4", "1")],
+            Topology::Ring,
+        );
+        check(
+            &[
+                ("1", "2"),
+                ("1", "3"),
+                ("2", "4"),
+                ("2", "5"),
+                ("3", "6"),
+                ("3", "7"),
+            ],
             Topology::Tree,
         );
         check(

@@ -53,7 +53,10 @@ impl Tracks {
 
     /// The earliest and latest time over all drones, or `None` when there are no points.
     pub fn time_span(&self) -> Option<(f64, f64)> {
-        let mut it = self.tracks.iter().flat_map(|t| t.points.iter().map(|p| p.t));
+        let mut it = self
+            .tracks
+            .iter()
+            .flat_map(|t| t.points.iter().map(|p| p.t));
         let first = it.next()?;
         Some(it.fold((first, first), |(lo, hi), t| (lo.min(t), hi.max(t))))
     }
@@ -382,13 +385,13 @@ pub fn parse_ndjson(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, Tra
         let mut values = [0.0f64; 4];
         for (value, name) in values.iter_mut().zip(NUMERIC) {
             *value = match map.get(name) {
-                Some(serde_json::Value::Number(n)) => n.as_f64().ok_or_else(|| {
-                    TrackParseError::NotFinite {
+                Some(serde_json::Value::Number(n)) => {
+                    n.as_f64().ok_or_else(|| TrackParseError::NotFinite {
                         line,
                         field: name,
                         value: n.to_string(),
-                    }
-                })?,
+                    })?
+                }
                 Some(other) => {
                     return Err(TrackParseError::NotANumber {
                         line,
@@ -410,7 +413,9 @@ pub fn parse_ndjson(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, Tra
         }
         let id = match map.get("id") {
             None | Some(serde_json::Value::Null) => None,
-            Some(serde_json::Value::String(s)) => Some(s.trim().to_string()).filter(|s| !s.is_empty()),
+            Some(serde_json::Value::String(s)) => {
+                Some(s.trim().to_string()).filter(|s| !s.is_empty())
+            }
             Some(serde_json::Value::Number(n)) if n.is_i64() || n.is_u64() => Some(n.to_string()),
             Some(other) => {
                 return Err(TrackParseError::BadId {
@@ -487,8 +492,7 @@ impl RowCollector {
                     });
                 }
                 self.first_labeled.get_or_insert(line);
-                if !self.labeled.contains_key(&id) && self.labeled.len() >= self.limits.max_drones
-                {
+                if !self.labeled.contains_key(&id) && self.labeled.len() >= self.limits.max_drones {
                     return Err(TrackParseError::TooManyDrones {
                         limit: self.limits.max_drones,
                         line,
@@ -650,7 +654,15 @@ mod tests {
         assert_eq!(ids, ["10", "a", "b"]);
         let a = t.get("a").unwrap();
         assert_eq!(a.points.len(), 2);
-        assert_eq!(a.points[0], TrackPoint { t: 0.5, x: 0.0, y: 0.0, z: 0.6 });
+        assert_eq!(
+            a.points[0],
+            TrackPoint {
+                t: 0.5,
+                x: 0.0,
+                y: 0.0,
+                z: 0.6
+            }
+        );
         assert_eq!(t.get("b").unwrap().points[0].x, 1.0);
         assert_eq!(t.point_count(), 4);
         assert_eq!(t.time_span(), Some((0.0, 1.0)));
@@ -664,7 +676,10 @@ mod tests {
 
     #[test]
     fn no_id_column_or_all_empty_ids_mean_unlabeled() {
-        for text in ["t,x,y,z\n1,0,0,0\n0,1,1,1\n", "t,id,x,y,z\n1,,0,0,0\n0,,1,1,1\n"] {
+        for text in [
+            "t,x,y,z\n1,0,0,0\n0,1,1,1\n",
+            "t,id,x,y,z\n1,,0,0,0\n0,,1,1,1\n",
+        ] {
             match parse(text).unwrap() {
                 TrackInput::Unlabeled(d) => {
                     assert_eq!(d.points.len(), 2);
@@ -693,7 +708,10 @@ mod tests {
             "t,id,x,y\n0,1,0,0\n",
             "line 1: missing column \"z\" (columns: t,id,x,y)",
         );
-        check_err("t,x,x,y,z\n", "line 1: column \"x\" appears twice in the header");
+        check_err(
+            "t,x,x,y,z\n",
+            "line 1: column \"x\" appears twice in the header",
+        );
         check_err(
             "t,id,x,y,z\n0,1,0,0,0\n1,1,abc,0,0\n",
             "line 3, field \"x\": \"abc\" is not a number",
@@ -706,7 +724,10 @@ mod tests {
             "t,id,x,y,z\n0,1,0,inf,0\n",
             "line 2, field \"y\": \"inf\" is not finite",
         );
-        check_err("t,id,x,y,z\n0,1,0,0\n", "line 2: 4 fields, but the header has 5");
+        check_err(
+            "t,id,x,y,z\n0,1,0,0\n",
+            "line 2: 4 fields, but the header has 5",
+        );
         check_err(
             "t,id,x,y,z\n0,1,0,0,0\n1,,0,0,0\n",
             "line 3, field \"id\": empty, but line 2 has an id; either every row carries an id or none does",
@@ -719,18 +740,30 @@ mod tests {
             "t,id,x,y,z\n0.5,1,0,0,0\n0,2,0,0,0\n0.5,1,1,0,0\n",
             "line 4: drone \"1\" already has a point at t = 0.5 (line 2)",
         );
-        check_err("t,id,x,y,z\n0,\"1,0,0,0\n", "line 2: 2 fields, but the header has 5");
+        check_err(
+            "t,id,x,y,z\n0,\"1,0,0,0\n",
+            "line 2: 2 fields, but the header has 5",
+        );
     }
 
     #[test]
     fn caps_on_rows_and_drones() {
-        let limits = ParseLimits { max_rows: 2, max_drones: 10 };
-        let err = parse_tracks(b"t,id,x,y,z\n0,1,0,0,0\n1,1,0,0,0\n2,1,0,0,0\n", limits)
-            .unwrap_err();
+        let limits = ParseLimits {
+            max_rows: 2,
+            max_drones: 10,
+        };
+        let err =
+            parse_tracks(b"t,id,x,y,z\n0,1,0,0,0\n1,1,0,0,0\n2,1,0,0,0\n", limits).unwrap_err();
         assert_eq!(err, TrackParseError::TooManyRows { limit: 2, line: 4 });
-        let limits = ParseLimits { max_rows: 100, max_drones: 2 };
-        let err = parse_tracks(b"t,id,x,y,z\n0,1,0,0,0\n0,2,0,0,0\n1,2,0,0,0\n0,3,0,0,0\n", limits)
-            .unwrap_err();
+        let limits = ParseLimits {
+            max_rows: 100,
+            max_drones: 2,
+        };
+        let err = parse_tracks(
+            b"t,id,x,y,z\n0,1,0,0,0\n0,2,0,0,0\n1,2,0,0,0\n0,3,0,0,0\n",
+            limits,
+        )
+        .unwrap_err();
         assert_eq!(err, TrackParseError::TooManyDrones { limit: 2, line: 5 });
     }
 
@@ -741,9 +774,19 @@ mod tests {
         );
         assert_eq!(t.tracks.len(), 2);
         assert_eq!(t.tracks[0].id, "7");
-        assert_eq!(t.get("a").unwrap().points[0], TrackPoint { t: 0.5, x: 1.0, y: 2.0, z: 3.0 });
-        match parse("{\"t\":0,\"x\":0,\"y\":0,\"z\":0}\n{\"t\":1,\"id\":null,\"x\":0,\"y\":0,\"z\":0}\n")
-            .unwrap()
+        assert_eq!(
+            t.get("a").unwrap().points[0],
+            TrackPoint {
+                t: 0.5,
+                x: 1.0,
+                y: 2.0,
+                z: 3.0
+            }
+        );
+        match parse(
+            "{\"t\":0,\"x\":0,\"y\":0,\"z\":0}\n{\"t\":1,\"id\":null,\"x\":0,\"y\":0,\"z\":0}\n",
+        )
+        .unwrap()
         {
             TrackInput::Unlabeled(d) => assert_eq!(d.points.len(), 2),
             other => panic!("{other:?}"),
@@ -765,9 +808,15 @@ mod tests {
             "line 1, field \"id\": 1.5 is not a string or an integer",
         );
         let err = parse("{\"t\":0,\"id\":1,\"x\":0,\"y\":0,\"z\":0}\n{\"t\":1,\n").unwrap_err();
-        assert!(matches!(err, TrackParseError::Json { line: 2, .. }), "{err}");
+        assert!(
+            matches!(err, TrackParseError::Json { line: 2, .. }),
+            "{err}"
+        );
         let err = parse("{\"t\":0,\"id\":1,\"x\":0,\"y\":0,\"z\":0}\n[1,2]\n").unwrap_err();
-        assert!(matches!(err, TrackParseError::Json { line: 2, .. }), "{err}");
+        assert!(
+            matches!(err, TrackParseError::Json { line: 2, .. }),
+            "{err}"
+        );
     }
 
     #[test]
@@ -776,9 +825,17 @@ mod tests {
         let csv = tracks_to_csv(&tracks);
         assert_eq!(labeled(&csv), tracks);
         assert_eq!(labeled(&tracks_to_ndjson(&tracks)), tracks);
-        assert!(csv.starts_with("t,id,x,y,z\n0.000000,\"a,1\",0.0000,0.0000,0.5000\n"), "{csv}");
+        assert!(
+            csv.starts_with("t,id,x,y,z\n0.000000,\"a,1\",0.0000,0.0000,0.5000\n"),
+            "{csv}"
+        );
         let det = Detections {
-            points: vec![TrackPoint { t: 0.0, x: 1.0, y: 2.0, z: 3.0 }],
+            points: vec![TrackPoint {
+                t: 0.0,
+                x: 1.0,
+                y: 2.0,
+                z: 3.0,
+            }],
         };
         for text in [detections_to_csv(&det), detections_to_ndjson(&det)] {
             assert_eq!(parse(&text).unwrap(), TrackInput::Unlabeled(det.clone()));

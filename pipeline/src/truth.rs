@@ -51,7 +51,11 @@ pub struct TruthTurn {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub episode: Option<u32>,
     /// The drone that passed the manoeuvre on; absent for the initiator.
-    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "opt_label")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "opt_label"
+    )]
     pub parent: Option<String>,
     /// The commanded heading change, degrees (signed, counter-clockwise positive).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -132,18 +136,45 @@ impl Truth {
         Ok(truth)
     }
 
-    /// Writes the truth as pretty-printed JSON.
+    /// Writes the truth as JSON, one key per line and one list item per line, so that the file
+    /// reads and diffs well.
     pub fn to_json(&self) -> String {
-        let mut s = serde_json::to_string_pretty(self).unwrap_or_default();
-        s.push('\n');
-        s
+        fn line<T: Serialize>(value: &T) -> String {
+            serde_json::to_string(value).unwrap_or_default()
+        }
+        fn list<T: Serialize>(items: &[T]) -> String {
+            if items.is_empty() {
+                return "[]".into();
+            }
+            let body: Vec<String> = items.iter().map(|i| format!("    {}", line(i))).collect();
+            format!("[\n{}\n  ]", body.join(",\n"))
+        }
+        let mut keys = vec![
+            format!("  \"topology\": {}", line(&self.topology)),
+            format!("  \"edges\": {}", line(&self.edges)),
+            format!("  \"turns\": {}", list(&self.turns)),
+        ];
+        if !self.segments.is_empty() {
+            keys.push(format!("  \"segments\": {}", list(&self.segments)));
+        }
+        if !self.drones.is_empty() {
+            keys.push(format!("  \"drones\": {}", line(&self.drones)));
+        }
+        if !self.occlusions.is_empty() {
+            keys.push(format!("  \"occlusions\": {}", list(&self.occlusions)));
+        }
+        format!("{{\n{}\n}}\n", keys.join(",\n"))
     }
 
     /// The drone labels, from `drones` or else from the edges and turns, in label order.
     pub fn drone_labels(&self) -> Vec<String> {
         let mut labels: Vec<String> = if self.drones.is_empty() {
             let mut set = std::collections::BTreeSet::new();
-            for Edge(a, b) in self.edges.iter().chain(self.segments.iter().flat_map(|s| &s.edges)) {
+            for Edge(a, b) in self
+                .edges
+                .iter()
+                .chain(self.segments.iter().flat_map(|s| &s.edges))
+            {
                 set.insert(a.clone());
                 set.insert(b.clone());
             }
@@ -183,13 +214,19 @@ impl Truth {
         }
         for (i, s) in self.segments.iter().enumerate() {
             if s.end_s <= s.start_s {
-                return Err(invalid(format!("segments[{i}]"), "end_s must be after start_s"));
+                return Err(invalid(
+                    format!("segments[{i}]"),
+                    "end_s must be after start_s",
+                ));
             }
             check_edges(&format!("segments[{i}]."), &s.edges)?;
         }
         for (i, o) in self.occlusions.iter().enumerate() {
             if o.end_s < o.start_s {
-                return Err(invalid(format!("occlusions[{i}]"), "end_s is before start_s"));
+                return Err(invalid(
+                    format!("occlusions[{i}]"),
+                    "end_s is before start_s",
+                ));
             }
         }
         Ok(())
@@ -231,10 +268,17 @@ mod tests {
             }],
             segments: vec![],
             drones: vec!["1".into(), "2".into()],
-            occlusions: vec![Occlusion { drone: "2".into(), start_s: 3.0, end_s: 4.0 }],
+            occlusions: vec![Occlusion {
+                drone: "2".into(),
+                start_s: 3.0,
+                end_s: 4.0,
+            }],
         };
         assert_eq!(Truth::from_json(t.to_json().as_bytes()).unwrap(), t);
-        assert!(!t.to_json().contains("segments"), "empty lists are left out");
+        assert!(
+            !t.to_json().contains("segments"),
+            "empty lists are left out"
+        );
     }
 
     #[test]
@@ -249,7 +293,10 @@ mod tests {
 
     fn check_err(json: &str, expected: &str) {
         let err = Truth::from_json(json.as_bytes()).expect_err(json);
-        assert!(err.to_string().contains(expected), "{err} does not contain {expected:?}");
+        assert!(
+            err.to_string().contains(expected),
+            "{err} does not contain {expected:?}"
+        );
     }
 
     #[test]

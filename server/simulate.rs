@@ -1,0 +1,346 @@
+//! `swarmtopo simulate`: a seeded flight written as `tracks.csv` and `truth.json`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use clap::{Args, ValueEnum};
+use swarmtopo_pipeline::TrackInput;
+use swarmtopo_pipeline::tracks::{
+    detections_to_csv, detections_to_ndjson, tracks_to_csv, tracks_to_ndjson,
+};
+use swarmtopo_sim::{
+    DelaySpec, InitiatorSpec, SimConfig, SimRun, TopologyChange, TopologySpec, parse_edge_list,
+    simulate,
+};
+
+/// Settings of `swarmtopo simulate`. The defaults are [`SimConfig::default`]'s.
+#[derive(Debug, Clone, Args)]
+pub struct SimulateArgs {
+    /// Communication graph: star, star-arms (a hub with arms, the paper's (1,4,4); labelled
+    /// star), ring, mesh (range-based links), tree, line, or edges:FILE (one `leader,follower`
+    /// pair per line, or a JSON list of pairs).
+    #[arg(long, default_value = "ring")]
+    pub topology: String,
+    /// Number of drones (3-100; with edges:FILE, the labels in the file).
+    #[arg(long)]
+    pub drones: Option<usize>,
+    /// Seed of every random choice; the same seed gives the same files.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Length of the flight, seconds.
+    #[arg(long, default_value_t = 300.0)]
+    pub duration: f64,
+    /// Folder to write tracks.csv (or tracks.ndjson) and truth.json into; created if missing.
+    #[arg(long, default_value = "sim-out")]
+    pub out: PathBuf,
+    /// Encoding of the tracks file.
+    #[arg(long, value_enum, default_value_t = Format::Csv)]
+    pub format: Format,
+    /// Sampling rate of the tracks, hertz.
+    #[arg(long, default_value_t = 30.0)]
+    pub rate: f64,
+    /// Mean per-hop delay of a manoeuvre message, seconds (the paper's experiment starts at 0.02).
+    #[arg(long, default_value_t = 1.0)]
+    pub delay: f64,
+    /// Half-width of the uniform per-hop delay jitter, seconds (0 for a fixed delay).
+    #[arg(long, default_value_t = 0.3)]
+    pub jitter: f64,
+    /// Who starts each manoeuvre: auto (hub or root for star, star-arms and tree; random
+    /// otherwise), random, central (the drone in the central slot), or a drone label.
+    #[arg(long, default_value = "auto")]
+    pub initiator: String,
+    /// Smallest heading change of a manoeuvre, degrees.
+    #[arg(long, default_value_t = 70.0)]
+    pub turn_min: f64,
+    /// Largest heading change of a manoeuvre, degrees.
+    #[arg(long, default_value_t = 120.0)]
+    pub turn_max: f64,
+    /// Shortest time between the starts of two manoeuvres, seconds.
+    #[arg(long, default_value_t = 8.0)]
+    pub interval_min: f64,
+    /// Longest time between the starts of two manoeuvres, seconds.
+    #[arg(long, default_value_t = 16.0)]
+    pub interval_max: f64,
+    /// Least time from the last turn of a manoeuvre to the start of the next, seconds.
+    #[arg(long, default_value_t = 3.0)]
+    pub settle: f64,
+    /// Cruise speed, metres per second.
+    #[arg(long, default_value_t = 0.5)]
+    pub speed: f64,
+    /// Standard deviation of the slow speed variation, as a fraction of the cruise speed.
+    #[arg(long, default_value_t = 0.1)]
+    pub speed_var: f64,
+    /// Standard deviation of the slow heading wiggle, degrees.
+    #[arg(long, default_value_t = 4.0)]
+    pub wiggle: f64,
+    /// Minor turns (a 15-40 degree jink and back) per drone per minute.
+    #[arg(long, default_value_t = 0.5)]
+    pub minor_turns: f64,
+    /// Formation scale, metres: the paper's inner offset; other sizes than 9 use a grid 1.4
+    /// times this.
+    #[arg(long, default_value_t = 0.5)]
+    pub spacing: f64,
+    /// Communication range of the mesh, metres [default: the smallest range giving every drone
+    /// two disjoint routes, plus 5 %].
+    #[arg(long)]
+    pub range: Option<f64>,
+    /// Children per relay in a tree.
+    #[arg(long, default_value_t = 2)]
+    pub branching: usize,
+    /// Number of arms of star-arms.
+    #[arg(long, default_value_t = 4)]
+    pub arms: usize,
+    /// Observation noise, standard deviation per axis, metres.
+    #[arg(long, default_value_t = 0.01)]
+    pub noise: f64,
+    /// Fraction of the drones hidden at random intervals (0-1; the paper's 30 % is 0.3).
+    #[arg(long, default_value_t = 0.0)]
+    pub occlusion: f64,
+    /// Mean length of one hidden interval, seconds.
+    #[arg(long, default_value_t = 3.0)]
+    pub occlusion_len: f64,
+    /// Write detections without drone ids (and the labeled true positions to truth_tracks.csv).
+    #[arg(long)]
+    pub unlabeled: bool,
+    /// Time at which the communication graph changes, seconds (needs --change-to).
+    #[arg(long, requires = "change_to")]
+    pub change_at: Option<f64>,
+    /// The graph after the change, named as for --topology (needs --change-at).
+    #[arg(long, requires = "change_at")]
+    pub change_to: Option<String>,
+    /// Time constant of a drone's velocity response, seconds.
+    #[arg(long, default_value_t = 0.3)]
+    pub response: f64,
+    /// Gain pulling each drone back to its formation slot, per second.
+    #[arg(long, default_value_t = 0.5)]
+    pub formation_gain: f64,
+    /// Side of the square arena, metres; manoeuvres turn the swarm back towards its centre.
+    #[arg(long, default_value_t = 12.0)]
+    pub arena: f64,
+    /// Flight altitude, metres.
+    #[arg(long, default_value_t = 0.5)]
+    pub altitude: f64,
+}
+
+/// Encodings of the tracks file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// tracks.csv with a header `t,id,x,y,z`.
+    Csv,
+    /// tracks.ndjson, one JSON object per row.
+    Ndjson,
+}
+
+/// Reads a topology name; `edges:FILE` reads and parses the file.
+fn topology_spec(name: &str) -> anyhow::Result<TopologySpec> {
+    Ok(match name {
+        "star" => TopologySpec::Star,
+        "star-arms" => TopologySpec::StarArms,
+        "ring" => TopologySpec::Ring,
+        "mesh" => TopologySpec::Mesh,
+        "tree" => TopologySpec::Tree,
+        "line" => TopologySpec::Line,
+        other => match other.strip_prefix("edges:") {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading the edge list {path}"))?;
+                TopologySpec::Edges(parse_edge_list(&text).with_context(|| path.to_string())?)
+            }
+            None => anyhow::bail!(
+                "unknown topology {other:?}: expected star, star-arms, ring, mesh, tree, line or edges:FILE"
+            ),
+        },
+    })
+}
+
+impl SimulateArgs {
+    /// The simulator settings these arguments ask for.
+    ///
+    /// # Errors
+    /// An unknown topology name or an unreadable or malformed edge list.
+    pub fn config(&self) -> anyhow::Result<SimConfig> {
+        let topology = topology_spec(&self.topology)?;
+        let drones = match (&topology, self.drones) {
+            (_, Some(n)) => n,
+            (TopologySpec::Edges(edges), None) => {
+                let mut labels: Vec<&str> = edges.iter().flat_map(|e| [&*e.0, &*e.1]).collect();
+                labels.sort_unstable();
+                labels.dedup();
+                labels.len()
+            }
+            (_, None) => SimConfig::default().drones,
+        };
+        let change = match (self.change_at, &self.change_to) {
+            (Some(at_s), Some(to)) => Some(TopologyChange {
+                at_s,
+                to: topology_spec(to)?,
+            }),
+            _ => None,
+        };
+        let initiator = match self.initiator.as_str() {
+            "auto" => InitiatorSpec::Auto,
+            "random" => InitiatorSpec::Random,
+            "central" => InitiatorSpec::Central,
+            label => InitiatorSpec::Fixed(label.to_string()),
+        };
+        Ok(SimConfig {
+            drones,
+            topology,
+            seed: self.seed,
+            duration_s: self.duration,
+            rate_hz: self.rate,
+            spacing_m: self.spacing,
+            speed_mps: self.speed,
+            speed_variation: self.speed_var,
+            wiggle_deg: self.wiggle,
+            minor_turns_per_min: self.minor_turns,
+            turn_min_deg: self.turn_min,
+            turn_max_deg: self.turn_max,
+            interval_min_s: self.interval_min,
+            interval_max_s: self.interval_max,
+            settle_s: self.settle,
+            delay: DelaySpec {
+                mean_s: self.delay,
+                jitter_s: self.jitter,
+            },
+            initiator,
+            mesh_range_m: self.range,
+            tree_branching: self.branching,
+            arms: self.arms,
+            noise_m: self.noise,
+            occlusion: self.occlusion,
+            occlusion_len_s: self.occlusion_len,
+            unlabeled: self.unlabeled,
+            change,
+            response_s: self.response,
+            formation_gain: self.formation_gain,
+            arena_m: self.arena,
+            altitude_m: self.altitude,
+        })
+    }
+}
+
+/// The files of one simulated run, as bytes: (file name, contents).
+pub fn files(run: &SimRun, format: Format) -> Vec<(&'static str, String)> {
+    let tracks = match (&run.observed, format) {
+        (TrackInput::Labeled(t), Format::Csv) => ("tracks.csv", tracks_to_csv(t)),
+        (TrackInput::Labeled(t), Format::Ndjson) => ("tracks.ndjson", tracks_to_ndjson(t)),
+        (TrackInput::Unlabeled(d), Format::Csv) => ("tracks.csv", detections_to_csv(d)),
+        (TrackInput::Unlabeled(d), Format::Ndjson) => ("tracks.ndjson", detections_to_ndjson(d)),
+    };
+    let mut out = vec![tracks, ("truth.json", run.truth.to_json())];
+    if matches!(run.observed, TrackInput::Unlabeled(_)) {
+        out.push(("truth_tracks.csv", tracks_to_csv(&run.truth_tracks)));
+    }
+    out
+}
+
+/// Runs `swarmtopo simulate`.
+///
+/// # Errors
+/// Bad settings, or a folder or file that cannot be written.
+pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
+    let cfg = args.config()?;
+    let run = simulate(&cfg)?;
+    write_files(&args.out, &files(&run, args.format))?;
+    let rows = match &run.observed {
+        TrackInput::Labeled(t) => t.point_count(),
+        TrackInput::Unlabeled(d) => d.points.len(),
+    };
+    let episodes = run
+        .truth
+        .turns
+        .iter()
+        .filter_map(|t| t.episode)
+        .max()
+        .map_or(0, |e| e + 1);
+    println!(
+        "simulated {} drones over {} s: {} rows, {} ({} links), {} turns in {} manoeuvres",
+        run.truth.drones.len(),
+        cfg.duration_s,
+        rows,
+        run.truth.topology,
+        run.truth.edges.len(),
+        run.truth.turns.len(),
+        episodes
+    );
+    for seg in &run.truth.segments {
+        println!(
+            "  {:.1}-{:.1} s: {} ({} links)",
+            seg.start_s,
+            seg.end_s,
+            seg.topology,
+            seg.edges.len()
+        );
+    }
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+fn write_files(dir: &Path, files: &[(&str, String)]) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    for (name, body) in files {
+        let path = dir.join(name);
+        std::fs::write(&path, body).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        args: SimulateArgs,
+    }
+
+    #[test]
+    fn command_line_defaults_are_the_simulators_defaults() {
+        let args = Wrap::parse_from(["simulate"]).args;
+        assert_eq!(args.config().unwrap(), SimConfig::default());
+    }
+
+    #[test]
+    fn options_reach_the_config() {
+        let args = Wrap::parse_from([
+            "simulate",
+            "--topology",
+            "star-arms",
+            "--drones",
+            "13",
+            "--initiator",
+            "7",
+            "--delay",
+            "0.02",
+            "--jitter",
+            "0",
+            "--change-at",
+            "100",
+            "--change-to",
+            "line",
+        ])
+        .args;
+        let cfg = args.config().unwrap();
+        assert_eq!(cfg.topology, TopologySpec::StarArms);
+        assert_eq!(cfg.drones, 13);
+        assert_eq!(cfg.initiator, InitiatorSpec::Fixed("7".into()));
+        assert_eq!(
+            cfg.delay,
+            DelaySpec {
+                mean_s: 0.02,
+                jitter_s: 0.0
+            }
+        );
+        assert_eq!(
+            cfg.change,
+            Some(TopologyChange {
+                at_s: 100.0,
+                to: TopologySpec::Line
+            })
+        );
+    }
+}
