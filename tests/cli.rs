@@ -192,88 +192,53 @@ fn the_same_seed_writes_the_same_bytes() {
     assert_eq!(read("a"), read("b"));
 }
 
-fn fails_with(args: &[&str], message: &str) {
-    let o = swarmtopo(args);
-    assert!(!o.status.success(), "{args:?} should fail");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        err.contains(message),
-        "{args:?}: {err:?} does not contain {message:?}"
-    );
-}
-
 #[test]
 fn bad_settings_fail_with_a_clear_message() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("x");
     let out = out.to_str().unwrap();
-    fails_with(
-        &["simulate", "--out", out, "--topology", "blob"],
-        "unknown topology \"blob\"",
+    let split = tmp.path().join("split.txt");
+    std::fs::write(&split, "1,2\n3,4\n5,6\n").unwrap();
+    let three = tmp.path().join("three.txt");
+    std::fs::write(&three, "1,2\n2 3 4\n").unwrap();
+    let (split, three) = (
+        format!("edges:{}", split.display()),
+        format!("edges:{}", three.display()),
     );
-    fails_with(
-        &["simulate", "--out", out, "--drones", "2"],
-        "drones = 2: must be between 3 and 100",
-    );
-    fails_with(
-        &[
-            "simulate",
-            "--out",
-            out,
-            "--topology",
-            "tree",
-            "--drones",
-            "5",
-        ],
-        "at least 6 drones",
-    );
-    fails_with(
-        &[
-            "simulate", "--out", out, "--delay", "0.2", "--jitter", "0.5",
-        ],
-        "delay.jitter_s",
-    );
-    fails_with(
-        &["simulate", "--out", out, "--change-at", "10"],
-        "--change-to",
-    );
-    fails_with(
-        &["simulate", "--out", out, "--initiator", "77"],
-        "initiator \"77\" is not one of the drones",
-    );
-    fails_with(
-        &[
-            "simulate",
-            "--out",
-            out,
-            "--topology",
-            "edges:/nonexistent/e.txt",
-        ],
-        "reading the edge list",
-    );
-    let edges = tmp.path().join("bad.txt");
-    std::fs::write(&edges, "1,2\n2 3 4\n").unwrap();
-    fails_with(
-        &[
-            "simulate",
-            "--out",
-            out,
-            "--topology",
-            &format!("edges:{}", edges.display()),
-        ],
-        "edge list line 2: expected two drone labels, found 3",
-    );
-    std::fs::write(&edges, "1,2\n3,4\n5,6\n").unwrap();
-    fails_with(
-        &[
-            "simulate",
-            "--out",
-            out,
-            "--topology",
-            &format!("edges:{}", edges.display()),
-        ],
-        "must be connected",
-    );
+    let cases: &[(&[&str], &str)] = &[
+        (&["--topology", "blob"], "unknown topology \"blob\""),
+        (&["--drones", "2"], "drones = 2: must be between 3 and 100"),
+        (
+            &["--topology", "tree", "--drones", "5"],
+            "at least 6 drones",
+        ),
+        (&["--delay", "0.2", "--jitter", "0.5"], "delay.jitter_s"),
+        (&["--change-at", "10"], "--change-to"),
+        (
+            &["--initiator", "77"],
+            "initiator \"77\" is not one of the drones",
+        ),
+        (
+            &["--topology", "edges:/nonexistent/e.txt"],
+            "reading the edge list",
+        ),
+        (
+            &["--topology", &three],
+            "edge list line 2: expected two drone labels, found 3",
+        ),
+        (&["--topology", &split], "must be connected"),
+    ];
+    for (extra, message) in cases {
+        let mut args = vec!["simulate", "--out", out];
+        args.extend_from_slice(extra);
+        let o = swarmtopo(&args);
+        assert!(!o.status.success(), "{args:?} should fail");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains(message),
+            "{args:?}: {err:?} does not contain {message:?}"
+        );
+    }
     assert!(!Path::new(out).exists(), "nothing written on failure");
 }
 

@@ -23,6 +23,16 @@ pub enum TopologySpec {
 }
 
 impl TopologySpec {
+    /// The topologies the simulator generates by itself (all but a user's edge list).
+    pub const GENERATED: [TopologySpec; 6] = [
+        TopologySpec::Star,
+        TopologySpec::StarArms,
+        TopologySpec::Ring,
+        TopologySpec::Mesh,
+        TopologySpec::Tree,
+        TopologySpec::Line,
+    ];
+
     /// The truth label of the generated graph (`star-arms` is a `star`; a user's list gets its
     /// exact structural class, computed once the graph is built).
     pub fn label(&self) -> Option<Topology> {

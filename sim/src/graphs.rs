@@ -493,14 +493,8 @@ mod tests {
     fn every_builder_makes_its_topology_at_every_size() {
         for n in [5, 6, 7, 9, 12, 20, 30, 50] {
             let s = slots(n, 0.5);
-            for (spec, expected) in [
-                (TopologySpec::Star, Topology::Star),
-                (TopologySpec::StarArms, Topology::Star),
-                (TopologySpec::Ring, Topology::Ring),
-                (TopologySpec::Mesh, Topology::Mesh),
-                (TopologySpec::Tree, Topology::Tree),
-                (TopologySpec::Line, Topology::Line),
-            ] {
+            for spec in TopologySpec::GENERATED {
+                let expected = spec.label().unwrap();
                 if spec == TopologySpec::Tree && n < 6 {
                     assert!(build(&spec, &s, None, 2, 4).is_err());
                     continue;

@@ -100,16 +100,9 @@ fn check_cascades(run: &SimRun, cfg: &SimConfig, edges_at: impl Fn(f64) -> Vec<E
 
 #[test]
 fn every_topology_at_several_sizes_is_consistent_with_its_truth() {
-    let cases = [
-        (TopologySpec::Star, Topology::Star),
-        (TopologySpec::StarArms, Topology::Star),
-        (TopologySpec::Ring, Topology::Ring),
-        (TopologySpec::Mesh, Topology::Mesh),
-        (TopologySpec::Tree, Topology::Tree),
-        (TopologySpec::Line, Topology::Line),
-    ];
     for n in [6, 9, 17] {
-        for (spec, label) in &cases {
+        for spec in &TopologySpec::GENERATED {
+            let label = &spec.label().unwrap();
             let cfg = SimConfig {
                 delay: DelaySpec {
                     mean_s: 0.5,
