@@ -22,3 +22,5 @@ pub mod truth;
 pub use topology::{Edge, Topology};
 pub use tracks::{Detections, Track, TrackInput, TrackPoint, Tracks};
 pub use truth::Truth;
+pub mod resample;
+pub mod smooth;

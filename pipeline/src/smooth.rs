@@ -1,0 +1,676 @@
+//! CCMA: curvature-corrected moving average (Steinecker & Wuensche, IEEE IV 2023), exactly as
+//! DESIGN section 5.1 describes it, after the reference implementation (UniBwTAS/ccma).
+//!
+//! A moving average shrinks curves: a point on a circle of radius R comes out at radius
+//! `r·R` with `r = K[centre] + 2·Σ_k K[centre+k]·cos(k·α)` (α the angle a sample step subtends).
+//! CCMA measures the curvature of the averaged path, estimates that shrink ratio and pushes each
+//! point back out along the binormal × tangent direction, averaged over a second kernel of
+//! half-width `w_cc`. A sampled circle comes back exactly.
+//!
+//! CCMA works on sample index: it assumes samples evenly spaced along the path, so resample
+//! first ([`crate::resample`]) and do not feed it a hovering drone. Unlike the reference we add
+//! no 1e-9 noise to the points; collinear or repeated points are guarded instead.
+
+use std::fmt;
+use std::str::FromStr;
+
+/// Kernel families for the two averages.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Kernel {
+    /// Equal weights.
+    Uniform,
+    /// Row 2k of Pascal's triangle, normalised (a binomial).
+    Pascal,
+    /// The Hann window without its zero end points, normalised (the reference's default).
+    Hanning,
+    /// A normal density cut to its central `rho` mass (the reference uses 0.95; DESIGN 0.99).
+    Normal {
+        /// Mass of the normal density covered by the kernel, in (0, 1).
+        rho: f64,
+    },
+}
+
+impl FromStr for Kernel {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "uniform" => Ok(Kernel::Uniform),
+            "pascal" => Ok(Kernel::Pascal),
+            "hanning" => Ok(Kernel::Hanning),
+            "normal" => Ok(Kernel::Normal { rho: NORMAL_RHO }),
+            other => Err(format!(
+                "unknown kernel {other:?}: expected uniform, pascal, hanning or normal"
+            )),
+        }
+    }
+}
+
+/// ρ of the normal kernel when none is given (DESIGN 5.1).
+pub const NORMAL_RHO: f64 = 0.99;
+
+/// What happens at the ends of the path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Boundary {
+    /// Only the points the full filter reaches: n − 2w of them.
+    None,
+    /// Repeat the first and last point w times (w_ma without the correction): n points.
+    Padding,
+    /// Treat the path as closed: n points.
+    Wrapping,
+    /// Keep the end points and filter the points near the ends with ever smaller widths: n points.
+    FillBoundary,
+}
+
+impl FromStr for Boundary {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "none" => Ok(Boundary::None),
+            "padding" => Ok(Boundary::Padding),
+            "wrapping" => Ok(Boundary::Wrapping),
+            "fill_boundary" => Ok(Boundary::FillBoundary),
+            other => Err(format!(
+                "unknown boundary mode {other:?}: expected none, padding, wrapping or fill_boundary"
+            )),
+        }
+    }
+}
+
+impl fmt::Display for Boundary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Boundary::None => "none",
+            Boundary::Padding => "padding",
+            Boundary::Wrapping => "wrapping",
+            Boundary::FillBoundary => "fill_boundary",
+        })
+    }
+}
+
+/// CCMA settings. Half-widths are in samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ccma {
+    /// Half-width of the moving average, samples (≥ 1; the paper uses 30).
+    pub w_ma: usize,
+    /// Half-width of the curvature-correction average, samples (the paper uses 30).
+    pub w_cc: usize,
+    /// Kernel of the moving average.
+    pub kernel_ma: Kernel,
+    /// Kernel of the correction average.
+    pub kernel_cc: Kernel,
+    /// End handling.
+    pub boundary: Boundary,
+    /// Whether the curvature correction is applied (off: a plain moving average).
+    pub correction: bool,
+}
+
+impl Default for Ccma {
+    /// The paper's widths (w_ma = w_cc = 30) with the reference's hanning kernels and padding.
+    fn default() -> Self {
+        Ccma {
+            w_ma: 30,
+            w_cc: 30,
+            kernel_ma: Kernel::Hanning,
+            kernel_cc: Kernel::Hanning,
+            boundary: Boundary::Padding,
+            correction: true,
+        }
+    }
+}
+
+/// Why CCMA cannot run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SmoothError {
+    /// Fewer points than the filter needs.
+    #[error("CCMA needs at least {needed} points here, got {got}")]
+    TooFewPoints {
+        /// Points needed.
+        needed: usize,
+        /// Points given.
+        got: usize,
+    },
+    /// A setting is out of range.
+    #[error("CCMA setting {0}")]
+    Invalid(String),
+}
+
+/// Guard for collinear or repeated points: |v1 × v2| below this fraction of |v1|·|v2| counts
+/// as a straight line (zero curvature).
+const COLLINEAR: f64 = 1e-12;
+/// The reference's floor on the shrink ratio.
+const MIN_RADIUS_RATIO: f64 = 0.35;
+
+/// The kernel of `kind` with `size` = 2k+1 weights, summing to 1.
+pub fn kernel(kind: Kernel, size: usize) -> Vec<f64> {
+    let m = size.max(1);
+    let raw: Vec<f64> = match kind {
+        Kernel::Uniform => vec![1.0; m],
+        Kernel::Pascal => {
+            let mut row = vec![1.0f64];
+            for _ in 1..m {
+                let mut next = vec![1.0; row.len() + 1];
+                for i in 1..row.len() {
+                    next[i] = row[i - 1] + row[i];
+                }
+                row = next;
+            }
+            row
+        }
+        Kernel::Hanning => (1..=m)
+            .map(|i| 0.5 * (1.0 - (std::f64::consts::TAU * i as f64 / (m + 1) as f64).cos()))
+            .collect(),
+        Kernel::Normal { rho } => {
+            let a = inverse_normal_cdf((1.0 - rho) / 2.0);
+            let edges: Vec<f64> = (0..=m)
+                .map(|i| a + (-2.0 * a) * i as f64 / m as f64)
+                .collect();
+            return edges
+                .windows(2)
+                .map(|e| (normal_cdf(e[1]) - normal_cdf(e[0])) / rho)
+                .collect();
+        }
+    };
+    let sum: f64 = raw.iter().sum();
+    raw.into_iter().map(|w| w / sum).collect()
+}
+
+/// Φ, the standard normal distribution function, by the everywhere-convergent series of erf
+/// (accurate to about 1e-13 for |x| < 6, beyond which it is 0 or 1 to double precision).
+fn normal_cdf(x: f64) -> f64 {
+    if x < -8.0 {
+        return 0.0;
+    }
+    if x > 8.0 {
+        return 1.0;
+    }
+    let z = x / std::f64::consts::SQRT_2;
+    // erf(z) = 2/√π · e^{-z²} · Σ 2^n z^{2n+1} / (1·3·…·(2n+1)), all terms positive.
+    let mut term = z;
+    let mut sum = z;
+    let mut n = 0.0;
+    while term.abs() > 1e-17 * sum.abs().max(1e-300) {
+        n += 1.0;
+        term *= 2.0 * z * z / (2.0 * n + 1.0);
+        sum += term;
+        if n > 500.0 {
+            break;
+        }
+    }
+    let erf = 2.0 / std::f64::consts::PI.sqrt() * (-z * z).exp() * sum;
+    0.5 * (1.0 + erf)
+}
+
+/// Φ⁻¹ by bisection on [`normal_cdf`].
+fn inverse_normal_cdf(p: f64) -> f64 {
+    let (mut lo, mut hi) = (-8.0, 8.0);
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if normal_cdf(mid) < p {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// The widths with which `fill_boundary` filters the points near the ends, from the full
+/// `(w_ma, w_cc)` down to `(0, 0)`: the k-th entry has `w_ma + w_cc + 1 = w − k`.
+pub fn descending_widths(w_ma: usize, w_cc: usize) -> Vec<(usize, usize)> {
+    let (mut a, mut c) = (w_ma, w_cc);
+    let mut out = Vec::new();
+    while a > 0 || c > 0 {
+        if c >= a {
+            c -= 1;
+        } else {
+            a -= 1;
+        }
+        out.push((a, c));
+    }
+    out
+}
+
+type P3 = [f64; 3];
+
+fn sub(a: P3, b: P3) -> P3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn norm(a: P3) -> f64 {
+    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
+}
+fn cross(a: P3, b: P3) -> P3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// Kernels for every half-width up to the largest needed, so fill_boundary can shrink.
+struct Kernels {
+    ma: Vec<Vec<f64>>,
+    cc: Vec<Vec<f64>>,
+}
+
+impl Kernels {
+    fn new(p: &Ccma) -> Self {
+        Kernels {
+            ma: (0..=p.w_ma.max(1))
+                .map(|w| kernel(p.kernel_ma, 2 * w + 1))
+                .collect(),
+            cc: (0..=p.w_cc)
+                .map(|w| kernel(p.kernel_cc, 2 * w + 1))
+                .collect(),
+        }
+    }
+}
+
+/// The moving average, "valid" part: `points.len() − 2·w_ma` points.
+fn moving_average(points: &[P3], k: &[f64]) -> Vec<P3> {
+    let m = k.len();
+    if points.len() < m {
+        return Vec::new();
+    }
+    (0..=points.len() - m)
+        .map(|i| {
+            let mut acc = [0.0; 3];
+            for (w, p) in k.iter().zip(&points[i..i + m]) {
+                acc[0] += w * p[0];
+                acc[1] += w * p[1];
+                acc[2] += w * p[2];
+            }
+            acc
+        })
+        .collect()
+}
+
+/// The full filter with boundary mode `none`: `n − 2(w_ma + w_cc + 1)` points (or `n − 2·w_ma`
+/// without the correction). `points` must be long enough.
+fn filter_none(
+    points: &[P3],
+    w_ma: usize,
+    w_cc: usize,
+    correction: bool,
+    kernels: &Kernels,
+) -> Vec<P3> {
+    let k_ma = &kernels.ma[w_ma];
+    let ma = moving_average(points, k_ma);
+    if !correction {
+        return ma;
+    }
+    let w = w_ma + w_cc + 1;
+    let n = points.len();
+    if n < 2 * w + 1 {
+        return Vec::new();
+    }
+    // Curvature, binormal and shrink ratio at every inner point of the average.
+    let len = ma.len();
+    let mut kappa = vec![0.0; len];
+    let mut binormal = vec![[0.0; 3]; len];
+    let mut ratio = vec![0.0; len];
+    for i in 1..len - 1 {
+        let v1 = sub(ma[i], ma[i - 1]);
+        let v2 = sub(ma[i + 1], ma[i]);
+        let c = cross(v1, v2);
+        let cn = norm(c);
+        let (n1, n2) = (norm(v1), norm(v2));
+        let chord = norm(sub(ma[i + 1], ma[i - 1]));
+        if cn > COLLINEAR * n1 * n2 && chord > 0.0 {
+            kappa[i] = 2.0 * cn / (n1 * n2 * chord);
+            binormal[i] = [c[0] / cn, c[1] / cn, c[2] / cn];
+            let alpha = (kappa[i] * chord / 2.0).min(1.0).asin();
+            let mut r = k_ma[w_ma];
+            for k in 1..=w_ma {
+                r += 2.0 * k_ma[w_ma + k] * (k as f64 * alpha).cos();
+            }
+            ratio[i] = r.max(MIN_RADIUS_RATIO);
+        }
+    }
+    let k_cc = &kernels.cc[w_cc];
+    (0..n - 2 * w)
+        .map(|j| {
+            let c = j + w_cc + 1;
+            let tangent = sub(ma[c + 1], ma[c - 1]);
+            let tn = norm(tangent);
+            let mut shift = [0.0; 3];
+            for (q, &weight) in k_cc.iter().enumerate() {
+                let i = j + q + 1;
+                if kappa[i] == 0.0 {
+                    continue;
+                }
+                let s = weight * (1.0 / kappa[i]) * (1.0 / ratio[i] - 1.0);
+                shift[0] += binormal[i][0] * s;
+                shift[1] += binormal[i][1] * s;
+                shift[2] += binormal[i][2] * s;
+            }
+            if tn == 0.0 {
+                return ma[c];
+            }
+            let t = [tangent[0] / tn, tangent[1] / tn, tangent[2] / tn];
+            let d = cross(t, shift);
+            [ma[c][0] + d[0], ma[c][1] + d[1], ma[c][2] + d[2]]
+        })
+        .collect()
+}
+
+/// Smooths a path with CCMA. 2D paths are given with z = 0.
+///
+/// # Errors
+/// [`SmoothError::Invalid`] for `w_ma = 0` or a normal kernel's ρ outside (0, 1);
+/// [`SmoothError::TooFewPoints`] below 3 points, or below `2w + 1` points for the modes `none`
+/// and `fill_boundary`, or below `w` points for `wrapping`.
+pub fn ccma(points: &[P3], p: &Ccma) -> Result<Vec<P3>, SmoothError> {
+    if p.w_ma == 0 {
+        return Err(SmoothError::Invalid("w_ma must be at least 1".into()));
+    }
+    for k in [p.kernel_ma, p.kernel_cc] {
+        if let Kernel::Normal { rho } = k {
+            if !(rho > 0.0 && rho < 1.0) {
+                return Err(SmoothError::Invalid(format!(
+                    "rho = {rho} must be in (0, 1)"
+                )));
+            }
+        }
+    }
+    let n = points.len();
+    if n < 3 {
+        return Err(SmoothError::TooFewPoints { needed: 3, got: n });
+    }
+    let w = if p.correction {
+        p.w_ma + p.w_cc + 1
+    } else {
+        p.w_ma
+    };
+    let kernels = Kernels::new(p);
+    let run = |pts: &[P3]| filter_none(pts, p.w_ma, p.w_cc, p.correction, &kernels);
+    match p.boundary {
+        Boundary::None => {
+            if n < 2 * w + 1 {
+                return Err(SmoothError::TooFewPoints {
+                    needed: 2 * w + 1,
+                    got: n,
+                });
+            }
+            Ok(run(points))
+        }
+        Boundary::Padding => {
+            let mut padded = Vec::with_capacity(n + 2 * w);
+            padded.extend(std::iter::repeat_n(points[0], w));
+            padded.extend_from_slice(points);
+            padded.extend(std::iter::repeat_n(points[n - 1], w));
+            Ok(run(&padded))
+        }
+        Boundary::Wrapping => {
+            if n < w {
+                return Err(SmoothError::TooFewPoints { needed: w, got: n });
+            }
+            let mut padded = Vec::with_capacity(n + 2 * w);
+            padded.extend_from_slice(&points[n - w..]);
+            padded.extend_from_slice(points);
+            padded.extend_from_slice(&points[..w]);
+            Ok(run(&padded))
+        }
+        Boundary::FillBoundary => {
+            if n < 2 * w + 1 {
+                return Err(SmoothError::TooFewPoints {
+                    needed: 2 * w + 1,
+                    got: n,
+                });
+            }
+            let mut out = vec![[0.0; 3]; n];
+            out[0] = points[0];
+            out[n - 1] = points[n - 1];
+            out[w..n - w].copy_from_slice(&run(points));
+            let widths: Vec<(usize, usize)> = if p.correction {
+                descending_widths(p.w_ma, p.w_cc)
+            } else {
+                (0..p.w_ma).rev().map(|a| (a, 0)).collect()
+            };
+            // widths[k] reaches exactly the point at distance (w − 1 − k) from each end.
+            for (k, &(a, c)) in widths.iter().enumerate() {
+                let i = w - 1 - k;
+                if i == 0 {
+                    continue;
+                }
+                let (head, tail) = (&points[..2 * i + 1], &points[n - 2 * i - 1..]);
+                let one = |pts: &[P3]| -> P3 {
+                    if a == 0 {
+                        // Width (0, c): a plain 3-point moving average around the point.
+                        let mid = pts.len() / 2;
+                        moving_average(&pts[mid - 1..=mid + 1], &kernels.ma[1])[0]
+                    } else if p.correction {
+                        filter_none(pts, a, c, true, &kernels)[0]
+                    } else {
+                        moving_average(pts, &kernels.ma[a])[0]
+                    }
+                };
+                out[i] = one(head);
+                out[n - 1 - i] = one(tail);
+            }
+            Ok(out)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TOL: f64 = 1e-6;
+
+    fn close(a: &[f64], b: &[f64]) {
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() < TOL, "{a:?} vs {b:?}");
+        }
+    }
+
+    #[test]
+    fn kernels_match_the_reference_values() {
+        close(&kernel(Kernel::Hanning, 3), &[0.25, 0.5, 0.25]);
+        close(
+            &kernel(Kernel::Hanning, 5),
+            &[1.0 / 12.0, 0.25, 1.0 / 3.0, 0.25, 1.0 / 12.0],
+        );
+        close(
+            &kernel(Kernel::Hanning, 7),
+            &[
+                0.0366116524,
+                0.125,
+                0.2133883476,
+                0.25,
+                0.2133883476,
+                0.125,
+                0.0366116524,
+            ],
+        );
+        close(
+            &kernel(Kernel::Pascal, 5),
+            &[0.0625, 0.25, 0.375, 0.25, 0.0625],
+        );
+        close(
+            &kernel(Kernel::Pascal, 7),
+            &[
+                0.015625, 0.09375, 0.234375, 0.3125, 0.234375, 0.09375, 0.015625,
+            ],
+        );
+        close(&kernel(Kernel::Uniform, 4), &[0.25; 4]);
+        let normal = kernel(Kernel::Normal { rho: 0.99 }, 5);
+        assert!((normal.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+        assert!(normal[2] > normal[1] && normal[1] > normal[0]);
+        assert!((normal[0] - normal[4]).abs() < 1e-12);
+        assert!((normal_cdf(1.959963984540054) - 0.975).abs() < 1e-12);
+    }
+
+    #[test]
+    fn fill_boundary_steps_down_as_the_reference() {
+        assert_eq!(
+            descending_widths(5, 3),
+            [
+                (4, 3),
+                (3, 3),
+                (3, 2),
+                (2, 2),
+                (2, 1),
+                (1, 1),
+                (1, 0),
+                (0, 0)
+            ]
+        );
+    }
+
+    fn circle() -> Vec<P3> {
+        (0..12)
+            .map(|i| {
+                let a = (30.0 * i as f64).to_radians();
+                [a.cos(), a.sin(), 0.0]
+            })
+            .collect()
+    }
+
+    fn helix() -> Vec<P3> {
+        (0..12)
+            .map(|i| {
+                let a = 0.4 * i as f64;
+                [2.0 * a.cos(), 2.0 * a.sin(), 0.3 * i as f64]
+            })
+            .collect()
+    }
+
+    fn params(w_ma: usize, w_cc: usize, boundary: Boundary, correction: bool) -> Ccma {
+        Ccma {
+            w_ma,
+            w_cc,
+            kernel_ma: Kernel::Hanning,
+            kernel_cc: Kernel::Hanning,
+            boundary,
+            correction,
+        }
+    }
+
+    fn close_points(a: &[P3], b: &[P3]) {
+        assert_eq!(a.len(), b.len(), "{a:?}");
+        for (p, q) in a.iter().zip(b) {
+            close(p, q);
+        }
+    }
+
+    #[test]
+    fn v1_a_sampled_circle_comes_back_exactly() {
+        let c = circle();
+        let ma = ccma(&c, &params(1, 1, Boundary::None, false)).unwrap();
+        assert_eq!(ma.len(), 10);
+        for p in &ma {
+            assert!((norm(*p) - 0.9330127019).abs() < TOL);
+        }
+        let out = ccma(&c, &params(1, 1, Boundary::None, true)).unwrap();
+        close_points(&out, &c[3..9]);
+        let out = ccma(&c, &params(1, 1, Boundary::Wrapping, true)).unwrap();
+        close_points(&out, &c);
+    }
+
+    #[test]
+    fn v2_a_helix() {
+        let h = helix();
+        let ma = ccma(&h, &params(2, 1, Boundary::None, false)).unwrap();
+        assert_eq!(ma.len(), 8);
+        for p in &ma {
+            assert!((p[0].hypot(p[1]) - 1.819963).abs() < TOL);
+        }
+        close(&ma[0], &[1.267981, 1.305562, 0.600000]);
+        let none = ccma(&h, &params(2, 1, Boundary::None, true)).unwrap();
+        let expected_none = [
+            [-0.058312, 1.996154, 1.200000],
+            [-0.831048, 1.815872, 1.500000],
+            [-1.472579, 1.348904, 1.800000],
+            [-1.881623, 0.668973, 2.100000],
+        ];
+        close_points(&none, &expected_none);
+        for p in &none {
+            assert!((p[0].hypot(p[1]) - 1.997006).abs() < TOL);
+        }
+        let fill = ccma(&h, &params(2, 1, Boundary::FillBoundary, true)).unwrap();
+        let expected_fill = [
+            [2.000000, 0.000000, 0.000000],
+            [1.769414, 0.748096, 0.300000],
+            [1.393113, 1.434403, 0.600000],
+            [0.724404, 1.863276, 0.900000],
+            [-0.058312, 1.996154, 1.200000],
+            [-0.831048, 1.815872, 1.500000],
+            [-1.472579, 1.348904, 1.800000],
+            [-1.881623, 0.668973, 2.100000],
+            [-1.995730, -0.116698, 2.400000],
+            [-1.793130, -0.884850, 2.700000],
+            [-1.255689, -1.453864, 3.000000],
+            [-0.614666, -1.903204, 3.300000],
+        ];
+        close_points(&fill, &expected_fill);
+    }
+
+    #[test]
+    fn every_mode_returns_the_documented_length() {
+        let h: Vec<P3> = (0..40)
+            .map(|i| [i as f64, (i as f64 * 0.3).sin(), 0.0])
+            .collect();
+        for correction in [true, false] {
+            let w = if correction { 6 } else { 3 };
+            assert_eq!(
+                ccma(&h, &params(3, 2, Boundary::None, correction))
+                    .unwrap()
+                    .len(),
+                40 - 2 * w
+            );
+            for b in [
+                Boundary::Padding,
+                Boundary::Wrapping,
+                Boundary::FillBoundary,
+            ] {
+                let out = ccma(&h, &params(3, 2, b, correction)).unwrap();
+                assert_eq!(out.len(), 40, "{b} correction {correction}");
+                assert!(out.iter().flatten().all(|v| v.is_finite()));
+            }
+        }
+    }
+
+    #[test]
+    fn straight_and_repeated_points_pass_through() {
+        let line: Vec<P3> = (0..20).map(|i| [i as f64 * 0.1, 2.0, 1.0]).collect();
+        let out = ccma(&line, &params(2, 2, Boundary::None, true)).unwrap();
+        close_points(&out, &line[5..15]);
+        let still = vec![[1.0, 2.0, 3.0]; 20];
+        let out = ccma(&still, &params(2, 2, Boundary::Padding, true)).unwrap();
+        close_points(&out, &still);
+    }
+
+    #[test]
+    fn bad_settings_and_short_paths_are_errors() {
+        let h = helix();
+        assert!(matches!(
+            ccma(&h[..2], &params(1, 1, Boundary::Padding, true)),
+            Err(SmoothError::TooFewPoints { needed: 3, got: 2 })
+        ));
+        assert!(matches!(
+            ccma(&h, &params(5, 5, Boundary::None, true)),
+            Err(SmoothError::TooFewPoints {
+                needed: 23,
+                got: 12
+            })
+        ));
+        assert!(matches!(
+            ccma(&h, &params(0, 1, Boundary::None, true)),
+            Err(SmoothError::Invalid(_))
+        ));
+        let mut p = params(1, 1, Boundary::None, true);
+        p.kernel_cc = Kernel::Normal { rho: 1.0 };
+        assert!(matches!(ccma(&h, &p), Err(SmoothError::Invalid(_))));
+        assert_eq!(
+            ccma(&h, &params(2, 2, Boundary::Padding, true))
+                .unwrap()
+                .len(),
+            12,
+            "padding works on short paths"
+        );
+    }
+}
