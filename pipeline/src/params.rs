@@ -1,0 +1,315 @@
+//! Every tunable of the analysis, named, with its unit and where its default comes from.
+//!
+//! The CLI's `--param name=value` and the server's job `params` set these by name
+//! ([`Params::set`]).
+
+use std::fmt::Write as _;
+
+/// The analysis parameters. [`Params::default`] is what a run uses unless told otherwise.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Params {
+    /// Rate of the uniform grid tracks are resampled onto, hertz.
+    pub resample_hz: f64,
+    /// A gap between two observations longer than this splits a track, seconds.
+    pub max_gap_s: f64,
+    /// Whether tracks are smoothed with CCMA before turn detection (1 = yes, 0 = no).
+    pub smooth: bool,
+    /// CCMA moving-average half-width, seconds (rounded to samples of the grid).
+    pub smooth_ma_s: f64,
+    /// CCMA curvature-correction half-width, seconds.
+    pub smooth_cc_s: f64,
+    /// Heading before and after a point is measured over this span, seconds: long enough to see
+    /// through a turn's rounding, short enough not to merge two turns.
+    pub turn_window_s: f64,
+    /// Smallest heading change that is a major turn, degrees (the paper's band: 60°–130°).
+    pub turn_min_deg: f64,
+    /// Largest heading change that is a major turn, degrees.
+    pub turn_max_deg: f64,
+    /// Below this speed a drone hovers and has no heading, metres per second.
+    pub hover_speed_mps: f64,
+    /// Two turns of one drone closer than this are one turn (the sharper kept), seconds.
+    pub refractory_s: f64,
+    /// A hidden interval up to this long still bounds a turn: the heading before and after it
+    /// tell that the drone turned while unseen, seconds.
+    pub censored_max_gap_s: f64,
+    /// Per-hop delay, seconds; 0 estimates it from the data.
+    pub delay_s: f64,
+    /// Floor of the per-hop delay's spread (turn-time uncertainty), seconds.
+    pub min_delay_sd_s: f64,
+    /// Scale of the spatial prior as a multiple of the median nearest-neighbour distance;
+    /// 0 turns the prior off.
+    pub spatial_scale: f64,
+    /// Dirichlet smoothing of each drone's parent distribution (pseudo-episodes per candidate).
+    pub parent_smoothing: f64,
+    /// Rounds of the delay estimate and attribution.
+    pub em_iterations: usize,
+    /// A link is kept when it carried the manoeuvre in at least this fraction of the episodes
+    /// in which both of its drones turned.
+    pub edge_min_rate: f64,
+    /// … and at least this many episodes' worth of support.
+    pub edge_min_support: f64,
+    /// Threshold τ on the best template's confidence; below it the verdict is `unknown`.
+    pub tau: f64,
+    /// Fewest episodes on each side of a reported topology change.
+    pub segment_min_episodes: usize,
+    /// Evidence needed for a topology change (log-likelihood ratio per link of the graph).
+    pub change_threshold: f64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            resample_hz: 20.0,
+            max_gap_s: 0.5,
+            smooth: true,
+            smooth_ma_s: 0.25,
+            smooth_cc_s: 0.25,
+            turn_window_s: 1.5,
+            turn_min_deg: 60.0,
+            turn_max_deg: 130.0,
+            hover_speed_mps: 0.05,
+            refractory_s: 3.0,
+            censored_max_gap_s: 20.0,
+            delay_s: 0.0,
+            min_delay_sd_s: 0.08,
+            spatial_scale: 2.0,
+            parent_smoothing: 0.5,
+            em_iterations: 10,
+            edge_min_rate: 0.2,
+            edge_min_support: 1.5,
+            tau: 0.5,
+            segment_min_episodes: 6,
+            change_threshold: 1.0,
+        }
+    }
+}
+
+/// A parameter that does not exist or a value it cannot take.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    /// No parameter has this name.
+    #[error("unknown parameter {name:?}; known: {known}")]
+    Unknown {
+        /// The name given.
+        name: String,
+        /// Every known name, comma-separated.
+        known: String,
+    },
+    /// The value does not parse or is out of range.
+    #[error("parameter {name}: {value:?} {rule}")]
+    Invalid {
+        /// The parameter.
+        name: String,
+        /// The value given.
+        value: String,
+        /// What it must be.
+        rule: &'static str,
+    },
+}
+
+/// `(name, rule)` of every parameter, in declaration order.
+const NAMES: [&str; 21] = [
+    "resample_hz",
+    "max_gap_s",
+    "smooth",
+    "smooth_ma_s",
+    "smooth_cc_s",
+    "turn_window_s",
+    "turn_min_deg",
+    "turn_max_deg",
+    "hover_speed_mps",
+    "refractory_s",
+    "censored_max_gap_s",
+    "delay_s",
+    "min_delay_sd_s",
+    "spatial_scale",
+    "parent_smoothing",
+    "em_iterations",
+    "edge_min_rate",
+    "edge_min_support",
+    "tau",
+    "segment_min_episodes",
+    "change_threshold",
+];
+
+impl Params {
+    /// The names [`Params::set`] accepts.
+    pub fn names() -> &'static [&'static str] {
+        &NAMES
+    }
+
+    /// Sets one parameter by name from text.
+    ///
+    /// # Errors
+    /// [`ParamError::Unknown`] for a name that is not a parameter, [`ParamError::Invalid`] for a
+    /// value that does not parse or is out of range.
+    pub fn set(&mut self, name: &str, value: &str) -> Result<(), ParamError> {
+        let invalid = |rule: &'static str| ParamError::Invalid {
+            name: name.to_string(),
+            value: value.to_string(),
+            rule,
+        };
+        let num = || -> Result<f64, ParamError> {
+            value
+                .trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| invalid("is not a finite number"))
+        };
+        let positive = || {
+            num().and_then(|v| {
+                if v > 0.0 {
+                    Ok(v)
+                } else {
+                    Err(invalid("must be positive"))
+                }
+            })
+        };
+        let non_negative = || {
+            num().and_then(|v| {
+                if v >= 0.0 {
+                    Ok(v)
+                } else {
+                    Err(invalid("must not be negative"))
+                }
+            })
+        };
+        let fraction = || {
+            num().and_then(|v| {
+                if (0.0..=1.0).contains(&v) {
+                    Ok(v)
+                } else {
+                    Err(invalid("must be between 0 and 1"))
+                }
+            })
+        };
+        let angle = || {
+            num().and_then(|v| {
+                if (0.0..=180.0).contains(&v) {
+                    Ok(v)
+                } else {
+                    Err(invalid("must be between 0 and 180 degrees"))
+                }
+            })
+        };
+        let count = || {
+            value
+                .trim()
+                .parse::<usize>()
+                .map_err(|_| invalid("must be a whole number"))
+        };
+        match name {
+            "resample_hz" => self.resample_hz = positive()?,
+            "max_gap_s" => self.max_gap_s = positive()?,
+            "smooth" => {
+                self.smooth = match value.trim() {
+                    "1" | "true" | "yes" | "on" => true,
+                    "0" | "false" | "no" | "off" => false,
+                    _ => return Err(invalid("must be 1 or 0")),
+                }
+            }
+            "smooth_ma_s" => self.smooth_ma_s = positive()?,
+            "smooth_cc_s" => self.smooth_cc_s = non_negative()?,
+            "turn_window_s" => self.turn_window_s = positive()?,
+            "turn_min_deg" => self.turn_min_deg = angle()?,
+            "turn_max_deg" => self.turn_max_deg = angle()?,
+            "hover_speed_mps" => self.hover_speed_mps = non_negative()?,
+            "refractory_s" => self.refractory_s = non_negative()?,
+            "censored_max_gap_s" => self.censored_max_gap_s = non_negative()?,
+            "delay_s" => self.delay_s = non_negative()?,
+            "min_delay_sd_s" => self.min_delay_sd_s = positive()?,
+            "spatial_scale" => self.spatial_scale = non_negative()?,
+            "parent_smoothing" => self.parent_smoothing = positive()?,
+            "em_iterations" => self.em_iterations = count()?,
+            "edge_min_rate" => self.edge_min_rate = fraction()?,
+            "edge_min_support" => self.edge_min_support = non_negative()?,
+            "tau" => self.tau = fraction()?,
+            "segment_min_episodes" => self.segment_min_episodes = count()?.max(1),
+            "change_threshold" => self.change_threshold = non_negative()?,
+            _ => {
+                return Err(ParamError::Unknown {
+                    name: name.to_string(),
+                    known: NAMES.join(", "),
+                });
+            }
+        }
+        if self.turn_max_deg < self.turn_min_deg {
+            return Err(invalid("leaves turn_max_deg below turn_min_deg"));
+        }
+        Ok(())
+    }
+
+    /// Sets parameters from `name=value` pairs.
+    ///
+    /// # Errors
+    /// As [`Params::set`], or [`ParamError::Invalid`] for a pair without `=`.
+    pub fn apply<'a>(
+        &mut self,
+        pairs: impl IntoIterator<Item = &'a str>,
+    ) -> Result<(), ParamError> {
+        for pair in pairs {
+            let (name, value) = pair.split_once('=').ok_or_else(|| ParamError::Invalid {
+                name: pair.to_string(),
+                value: String::new(),
+                rule: "must be written name=value",
+            })?;
+            self.set(name.trim(), value)?;
+        }
+        Ok(())
+    }
+
+    /// Every parameter as `name = value`, one per line.
+    pub fn describe(&self) -> String {
+        let json = serde_json::to_value(self).unwrap_or_default();
+        let mut out = String::new();
+        for name in NAMES {
+            let _ = writeln!(out, "{name} = {}", json[name]);
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_name_can_be_set_and_is_serialised() {
+        let json = serde_json::to_value(Params::default()).unwrap();
+        assert_eq!(json.as_object().unwrap().len(), NAMES.len());
+        for name in NAMES {
+            assert!(json.get(name).is_some(), "{name} is a field");
+            let mut p = Params::default();
+            let value = if name == "smooth" {
+                "0".to_string()
+            } else {
+                json[name].to_string()
+            };
+            p.set(name, &value)
+                .unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+    }
+
+    #[test]
+    fn bad_names_and_values_are_refused() {
+        let mut p = Params::default();
+        assert!(matches!(
+            p.set("nope", "1"),
+            Err(ParamError::Unknown { .. })
+        ));
+        assert!(matches!(p.set("tau", "2"), Err(ParamError::Invalid { .. })));
+        assert!(matches!(
+            p.set("resample_hz", "abc"),
+            Err(ParamError::Invalid { .. })
+        ));
+        assert!(matches!(
+            p.set("resample_hz", "NaN"),
+            Err(ParamError::Invalid { .. })
+        ));
+        assert!(matches!(p.apply(["tau"]), Err(ParamError::Invalid { .. })));
+        p.apply(["tau=0.7", " delay_s = 1.5"]).unwrap();
+        assert_eq!((p.tau, p.delay_s), (0.7, 1.5));
+        assert!(p.describe().contains("tau = 0.7"));
+    }
+}

@@ -1,0 +1,325 @@
+//! Turn detection: the moments a drone changes heading by a major angle.
+//!
+//! The paper takes the angle between two position vectors, which depends on where the origin
+//! is; what it means is the change of heading. Here the heading before a sample is the direction
+//! from the position `turn_window_s` earlier to it, the heading after is the direction from it
+//! to the position `turn_window_s` later, and the turn angle is the angle between the two
+//! (adjacent samples barely differ at high rates, so a window is needed). Where either side
+//! moves slower than `hover_speed_mps` the drone hovers and has no heading. A turn is a run of
+//! samples whose angle reaches `turn_min_deg`; its time is the run's peak (refined between
+//! samples), kept when the peak does not exceed `turn_max_deg`; two turns of one drone within
+//! `refractory_s` are one (the sharper wins).
+//!
+//! A drone hidden for a while still turned if its heading after the gap differs from its
+//! heading before it by a major angle: such a turn is reported with `hidden_between`, the
+//! interval it must lie in, so that later stages treat it as an uncertain time rather than as
+//! "did not turn".
+
+use serde::Serialize;
+
+use crate::params::Params;
+use crate::resample::{Resampled, Segment};
+
+/// One major turn of one drone.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TurnEvent {
+    /// The drone.
+    pub drone: String,
+    /// When, seconds (the middle of `hidden_between` for a turn made while hidden).
+    pub t: f64,
+    /// Where, metres.
+    pub x: f64,
+    /// Where, metres.
+    pub y: f64,
+    /// Where, metres.
+    pub z: f64,
+    /// Heading change, degrees.
+    pub angle_deg: f64,
+    /// For a turn made while the drone was hidden: the earliest and latest time it can have
+    /// happened, seconds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hidden_between: Option<[f64; 2]>,
+}
+
+impl TurnEvent {
+    /// The earliest time the turn can have happened.
+    pub fn t_min(&self) -> f64 {
+        self.hidden_between.map_or(self.t, |w| w[0])
+    }
+
+    /// The latest time the turn can have happened.
+    pub fn t_max(&self) -> f64 {
+        self.hidden_between.map_or(self.t, |w| w[1])
+    }
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn norm(a: [f64; 3]) -> f64 {
+    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
+}
+
+/// Angle between two displacement vectors, degrees; `None` when either is shorter than `min`.
+fn angle_between(a: [f64; 3], b: [f64; 3], min: f64) -> Option<f64> {
+    let (na, nb) = (norm(a), norm(b));
+    if na < min || nb < min || na == 0.0 || nb == 0.0 {
+        return None;
+    }
+    let cos = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) / (na * nb);
+    Some(cos.clamp(-1.0, 1.0).acos().to_degrees())
+}
+
+/// The turns of every drone, in time order.
+pub fn turns_from_tracks(tracks: &[Resampled], params: &Params) -> Vec<TurnEvent> {
+    let mut all = Vec::new();
+    for track in tracks {
+        let mut mine = Vec::new();
+        for seg in &track.segments {
+            turns_in_segment(&track.id, seg, params, &mut mine);
+        }
+        for pair in track.segments.windows(2) {
+            if let Some(e) = hidden_turn(&track.id, &pair[0], &pair[1], params) {
+                // A visible turn already explains the heading change.
+                let near = |v: &TurnEvent| {
+                    v.t >= e.t_min() - params.turn_window_s
+                        && v.t <= e.t_max() + params.turn_window_s
+                };
+                if !mine.iter().any(near) {
+                    mine.push(e);
+                }
+            }
+        }
+        mine.sort_by(|a, b| a.t.total_cmp(&b.t));
+        all.extend(refractory(mine, params.refractory_s));
+    }
+    all.sort_by(|a, b| a.t.total_cmp(&b.t).then_with(|| a.drone.cmp(&b.drone)));
+    all
+}
+
+fn turns_in_segment(id: &str, seg: &Segment, params: &Params, out: &mut Vec<TurnEvent>) {
+    let w = (params.turn_window_s / seg.dt_s).round().max(1.0) as usize;
+    let p = &seg.points;
+    if p.len() < 2 * w + 1 {
+        return;
+    }
+    let min_disp = params.hover_speed_mps * params.turn_window_s;
+    let angles: Vec<Option<f64>> = (0..p.len())
+        .map(|i| {
+            if i < w || i + w >= p.len() {
+                None
+            } else {
+                angle_between(sub(p[i], p[i - w]), sub(p[i + w], p[i]), min_disp)
+            }
+        })
+        .collect();
+    let mut i = 0;
+    while i < angles.len() {
+        if angles[i].is_none_or(|a| a < params.turn_min_deg) {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        while i < angles.len() && angles[i].is_some_and(|a| a >= params.turn_min_deg) {
+            i += 1;
+        }
+        let (k, peak) = (start..i)
+            .map(|k| (k, angles[k].unwrap_or(0.0)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or((start, 0.0));
+        if peak > params.turn_max_deg {
+            continue;
+        }
+        // Parabolic refinement of the peak between samples.
+        let mut offset = 0.0;
+        if k > 0 && k + 1 < angles.len() {
+            if let (Some(a), Some(c)) = (angles[k - 1], angles[k + 1]) {
+                let denom = a - 2.0 * peak + c;
+                if denom < 0.0 {
+                    offset = (0.5 * (a - c) / denom).clamp(-0.5, 0.5);
+                }
+            }
+        }
+        out.push(TurnEvent {
+            drone: id.to_string(),
+            t: seg.time(k) + offset * seg.dt_s,
+            x: p[k][0],
+            y: p[k][1],
+            z: p[k][2],
+            angle_deg: peak,
+            hidden_between: None,
+        });
+    }
+}
+
+/// A turn made while the drone was hidden between two segments, if its heading differs across
+/// the gap by a major angle.
+fn hidden_turn(id: &str, before: &Segment, after: &Segment, params: &Params) -> Option<TurnEvent> {
+    let gap = after.start_s() - before.end_s();
+    if gap > params.censored_max_gap_s {
+        return None;
+    }
+    let w = (params.turn_window_s / before.dt_s).round().max(1.0) as usize;
+    if before.points.len() <= w || after.points.len() <= w {
+        return None;
+    }
+    let b = &before.points;
+    let a = &after.points;
+    let min_disp = params.hover_speed_mps * params.turn_window_s;
+    let angle = angle_between(
+        sub(b[b.len() - 1], b[b.len() - 1 - w]),
+        sub(a[w], a[0]),
+        min_disp,
+    )?;
+    if angle < params.turn_min_deg || angle > params.turn_max_deg {
+        return None;
+    }
+    let lo = before.end_s() - params.turn_window_s / 2.0;
+    let hi = after.start_s() + params.turn_window_s / 2.0;
+    let (pb, pa) = (b[b.len() - 1], a[0]);
+    Some(TurnEvent {
+        drone: id.to_string(),
+        t: 0.5 * (lo + hi),
+        x: 0.5 * (pb[0] + pa[0]),
+        y: 0.5 * (pb[1] + pa[1]),
+        z: 0.5 * (pb[2] + pa[2]),
+        angle_deg: angle,
+        hidden_between: Some([lo, hi]),
+    })
+}
+
+/// Keeps the sharpest of turns closer than `gap_s` (input in time order).
+fn refractory(events: Vec<TurnEvent>, gap_s: f64) -> Vec<TurnEvent> {
+    let mut out: Vec<TurnEvent> = Vec::with_capacity(events.len());
+    for e in events {
+        match out.last_mut() {
+            Some(last) if e.t - last.t < gap_s => {
+                let visible_wins = last.hidden_between.is_some() && e.hidden_between.is_none();
+                if visible_wins
+                    || (e.hidden_between.is_none() == last.hidden_between.is_none()
+                        && e.angle_deg > last.angle_deg)
+                {
+                    *last = e;
+                }
+            }
+            _ => out.push(e),
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A drone flying at 1 m/s along +x, turning by `angle_deg` at t = 10 s (sharp corner),
+    /// sampled at 20 Hz for 20 s.
+    fn corner(angle_deg: f64) -> Segment {
+        let a = angle_deg.to_radians();
+        let points = (0..400)
+            .map(|k| {
+                let t = k as f64 * 0.05;
+                if t <= 10.0 {
+                    [t, 0.0, 1.0]
+                } else {
+                    [10.0 + (t - 10.0) * a.cos(), (t - 10.0) * a.sin(), 1.0]
+                }
+            })
+            .collect();
+        Segment {
+            start: 0,
+            dt_s: 0.05,
+            points,
+        }
+    }
+
+    fn detect(segments: Vec<Segment>) -> Vec<TurnEvent> {
+        turns_from_tracks(
+            &[Resampled {
+                id: "d".into(),
+                segments,
+            }],
+            &Params::default(),
+        )
+    }
+
+    #[test]
+    fn a_corner_inside_the_band_is_one_turn_at_its_time() {
+        for angle in [65.0, 90.0, 125.0] {
+            let e = detect(vec![corner(angle)]);
+            assert_eq!(e.len(), 1, "{angle}: {e:?}");
+            assert!((e[0].t - 10.0).abs() < 0.06, "{angle}: t = {}", e[0].t);
+            assert!(
+                (e[0].angle_deg - angle).abs() < 1.0,
+                "{angle}: {}",
+                e[0].angle_deg
+            );
+            assert!((e[0].x - 10.0).abs() < 0.1);
+        }
+    }
+
+    #[test]
+    fn turns_outside_the_band_are_not_major() {
+        assert!(detect(vec![corner(40.0)]).is_empty());
+        assert!(detect(vec![corner(160.0)]).is_empty());
+    }
+
+    #[test]
+    fn a_hovering_drone_has_no_turns() {
+        // Jitter of 1 cm around a fixed point: headings are random, speed is nil.
+        let points = (0..400)
+            .map(|k| {
+                let s = (k as f64 * 12.9898).sin() * 43758.5453;
+                let j = (s - s.floor() - 0.5) * 0.02;
+                [j, -j, 1.0]
+            })
+            .collect();
+        assert!(
+            detect(vec![Segment {
+                start: 0,
+                dt_s: 0.05,
+                points
+            }])
+            .is_empty()
+        );
+    }
+
+    #[test]
+    fn a_turn_while_hidden_is_reported_with_its_bounds() {
+        let full = corner(90.0);
+        let before = Segment {
+            start: 0,
+            dt_s: 0.05,
+            points: full.points[..180].to_vec(),
+        }; // to 8.95 s
+        let after = Segment {
+            start: 240,
+            dt_s: 0.05,
+            points: full.points[240..].to_vec(),
+        }; // from 12 s
+        let e = detect(vec![before, after]);
+        assert_eq!(e.len(), 1, "{e:?}");
+        let [lo, hi] = e[0].hidden_between.expect("hidden");
+        assert!(lo <= 10.0 && hi >= 10.0, "{lo}..{hi}");
+        assert!((e[0].angle_deg - 90.0).abs() < 2.0);
+    }
+
+    #[test]
+    fn two_close_detections_are_one_turn() {
+        let mut e = vec![];
+        for (t, a) in [(1.0, 70.0), (2.0, 90.0), (6.0, 80.0)] {
+            e.push(TurnEvent {
+                drone: "d".into(),
+                t,
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                angle_deg: a,
+                hidden_between: None,
+            });
+        }
+        let kept = refractory(e, 3.0);
+        assert_eq!(kept.iter().map(|e| e.t).collect::<Vec<_>>(), [2.0, 6.0]);
+    }
+}
