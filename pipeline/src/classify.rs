@@ -35,6 +35,14 @@ pub struct Verdict {
     pub scores: BTreeMap<Topology, f64>,
 }
 
+/// How much a link of usage `w` counts, as evidence for redundancy or as the cost of dropping
+/// it: nothing at 0.15, rising linearly to full at 0.6. A link used in a fifth of its chances
+/// (the weakest kept) is where wrong attributions end up; a true link of a mesh, used in half
+/// of them or more, counts nearly in full.
+fn evidence_of(w: f64) -> f64 {
+    ((w - 0.15) / 0.45).clamp(0.03, 1.0)
+}
+
 /// A weighted undirected link between two node indices.
 #[derive(Debug, Clone, Copy)]
 struct Link {
@@ -78,7 +86,7 @@ pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f
         .map(|&(a, b, w)| Link {
             a,
             b,
-            w: w.clamp(1e-3, 1.0),
+            w: evidence_of(w),
         })
         .collect();
     let mut scores: BTreeMap<Topology, f64> = [

@@ -56,13 +56,62 @@ pub struct GraphEdge {
     pub lag_s: f64,
 }
 
-/// The per-hop delay as estimated.
+/// The per-hop delay as estimated: uniform between `min_s` and `max_s`, blurred by the
+/// uncertainty of turn times.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct DelayEstimate {
     /// Mean, seconds.
     pub mean_s: f64,
     /// Spread (standard deviation), seconds.
     pub sd_s: f64,
+    /// Shortest delay, seconds.
+    pub min_s: f64,
+    /// Longest delay, seconds.
+    pub max_s: f64,
+}
+
+/// The delay density: uniform on `[lo, hi]` convolved with a normal law of spread `blur`.
+#[derive(Debug, Clone, Copy)]
+struct DelayModel {
+    lo: f64,
+    hi: f64,
+    blur: f64,
+}
+
+/// ∫ Φ(x) dx = x·Φ(x) + φ(x).
+fn cdf_integral(x: f64) -> f64 {
+    x * cdf(x) + (-0.5 * x * x).exp() / (std::f64::consts::TAU).sqrt()
+}
+
+impl DelayModel {
+    fn density(&self, lag: f64) -> f64 {
+        let w = self.hi - self.lo;
+        if w < 1e-6 {
+            return pdf(lag, 0.5 * (self.lo + self.hi), self.blur);
+        }
+        (cdf((lag - self.lo) / self.blur) - cdf((lag - self.hi) / self.blur)) / w
+    }
+
+    /// The density averaged over lags in `[a, b]`.
+    fn mean_density(&self, a: f64, b: f64) -> f64 {
+        if b - a < 1e-6 {
+            return self.density(0.5 * (a + b));
+        }
+        let w = (self.hi - self.lo).max(1e-6);
+        let s = self.blur;
+        let part = |lo: f64| s * (cdf_integral((b - lo) / s) - cdf_integral((a - lo) / s));
+        ((part(self.lo) - part(self.hi)) / (w * (b - a))).max(0.0)
+    }
+
+    fn estimate(&self) -> DelayEstimate {
+        let w = self.hi - self.lo;
+        DelayEstimate {
+            mean_s: 0.5 * (self.lo + self.hi),
+            sd_s: (w * w / 12.0 + self.blur * self.blur).sqrt(),
+            min_s: self.lo,
+            max_s: self.hi,
+        }
+    }
 }
 
 /// Who caused one turn.
@@ -92,6 +141,11 @@ pub struct CommGraph {
     /// Per unordered pair: episodes in which both turned.
     pub pair_episodes: HashMap<(usize, usize), usize>,
 }
+
+/// Rounds of the mixture-weight updates inside each round of the delay estimate.
+const INNER_ITERATIONS: usize = 60;
+/// The "parent unseen" candidate in the parent distributions.
+const NULL: usize = usize::MAX;
 
 /// Looks up where a drone was at a time.
 pub struct Positions<'a> {
@@ -141,14 +195,6 @@ fn cdf(x: f64) -> f64 {
     } else {
         0.5 * erfc
     }
-}
-
-/// Density of a lag known only to lie in `[lo, hi]`, averaged over the interval.
-fn interval_density(lo: f64, hi: f64, mu: f64, sd: f64) -> f64 {
-    if hi - lo < 1e-6 {
-        return pdf(0.5 * (lo + hi), mu, sd);
-    }
-    ((cdf((hi - mu) / sd) - cdf((lo - mu) / sd)) / (hi - lo)).max(0.0)
 }
 
 /// Infers the communication graph over `drones` from the episodes. `positions` gives where each
@@ -208,61 +254,162 @@ pub fn graph_from_episodes(
         .collect();
 
     let fixed = params.delay_s > 0.0;
-    let mut mu = if fixed {
+    let mu0 = if fixed {
         params.delay_s
     } else {
         first_hop_delay(episodes).unwrap_or(1.0)
     };
-    let mut sd = (0.3 * mu).max(params.min_delay_sd_s);
+    // Until the lags have been attributed, the delay is only roughly known: a wide window.
+    let mut model = if fixed {
+        DelayModel {
+            lo: mu0,
+            hi: mu0,
+            blur: params.min_delay_sd_s.max(0.1 * mu0),
+        }
+    } else {
+        DelayModel {
+            lo: 0.5 * mu0,
+            hi: 1.5 * mu0,
+            blur: params.min_delay_sd_s.max(0.15 * mu0),
+        }
+    };
     let mut support: HashMap<(usize, usize), f64> = HashMap::new(); // directed (parent, child)
     let mut posteriors: Vec<Vec<Vec<f64>>> = Vec::new();
-    let m = nodes.len().max(1) as f64;
+    // Each drone's parent distribution: weight per candidate parent (node index), learned.
+    let mut theta: HashMap<(usize, usize), f64> = HashMap::new();
     for round in 0..params.em_iterations.max(1) {
-        // Each drone's parent distribution from the previous round, Dirichlet-smoothed: a drone
-        // that usually hears from the same neighbour is likely to hear from it again.
-        let mut received: HashMap<usize, f64> = HashMap::new();
-        for (&(_, c), &s) in &support {
-            *received.entry(c).or_default() += s;
-        }
+        // Likelihood of every candidate parent of every turn under the current delay model.
+        let null = model
+            .density(model.hi + 3.0 * model.blur)
+            .max(1e-3 * model.density(0.5 * (model.lo + model.hi)));
+        let likelihood: Vec<Vec<Vec<f64>>> = episodes
+            .iter()
+            .map(|ep| {
+                ep.turns
+                    .iter()
+                    .enumerate()
+                    .map(|(k, child)| {
+                        (0..k)
+                            .map(|j| {
+                                let parent = &ep.turns[j];
+                                let lo = child.t_min() - parent.t_max();
+                                let hi = child.t_max() - parent.t_min();
+                                if hi <= 0.0 {
+                                    return 0.0;
+                                }
+                                model.mean_density(lo.max(0.0), hi)
+                            })
+                            .collect()
+                    })
+                    .collect()
+            })
+            .collect();
+        // Mixture weights by many cheap EM steps with the likelihoods fixed: where several
+        // candidates fit a turn equally well, only the episodes that tell them apart move the
+        // weights, so convergence is slow and needs the inner loop.
+        let ids: Vec<Vec<Option<usize>>> = episodes
+            .iter()
+            .map(|ep| {
+                ep.turns
+                    .iter()
+                    .map(|t| index.get(t.drone.as_str()).copied())
+                    .collect()
+            })
+            .collect();
         let alpha = params.parent_smoothing.max(1e-6);
-        let prior = |p: usize, c: usize| -> f64 {
-            let s = support.get(&(p, c)).copied().unwrap_or(0.0);
-            let total = received.get(&c).copied().unwrap_or(0.0);
-            (s + alpha) / (total + alpha * m) * m
-        };
-        let null = pdf(mu + 3.0 * sd, mu, sd);
+        // The spatial prior enters as pseudo-episodes shared among a drone's candidate parents
+        // in proportion to their closeness: it decides where the timing cannot, and fades as
+        // episodes that tell the candidates apart accumulate.
+        let mut closeness: HashMap<(usize, usize), (f64, f64)> = HashMap::new();
+        for (e, ep) in episodes.iter().enumerate() {
+            for k in 0..ep.turns.len() {
+                for j in 0..k {
+                    if let (Some(p), Some(c)) = (ids[e][j], ids[e][k]) {
+                        let x = closeness.entry((p, c)).or_default();
+                        x.0 += spatial[e][k][j];
+                        x.1 += 1.0;
+                    }
+                }
+            }
+        }
+        let closeness: HashMap<(usize, usize), f64> = closeness
+            .into_iter()
+            .map(|(key, (s, n))| (key, s / n.max(1.0)))
+            .collect();
+        for _ in 0..INNER_ITERATIONS {
+            let mut counts: HashMap<(usize, usize), f64> = HashMap::new();
+            let mut totals: HashMap<usize, f64> = HashMap::new();
+            for (e, ep_l) in likelihood.iter().enumerate() {
+                for (k, l) in ep_l.iter().enumerate().skip(1) {
+                    let Some(c) = ids[e][k] else { continue };
+                    let weights: Vec<f64> = l
+                        .iter()
+                        .enumerate()
+                        .map(|(j, &x)| match ids[e][j] {
+                            Some(p) if x > 0.0 => x * theta.get(&(p, c)).copied().unwrap_or(1.0),
+                            _ => 0.0,
+                        })
+                        .collect();
+                    let z: f64 = weights.iter().sum::<f64>()
+                        + null * theta.get(&(NULL, c)).copied().unwrap_or(1.0);
+                    for (j, &w) in weights.iter().enumerate() {
+                        if w > 0.0 {
+                            if let Some(p) = ids[e][j] {
+                                *counts.entry((p, c)).or_default() += w / z;
+                            }
+                        }
+                    }
+                    *counts.entry((NULL, c)).or_default() +=
+                        null * theta.get(&(NULL, c)).copied().unwrap_or(1.0) / z;
+                    *totals.entry(c).or_default() += 1.0;
+                }
+            }
+            // Per child: number of candidates and their summed closeness (the null candidate
+            // counts with closeness 1).
+            let near = |p: usize, c: usize| {
+                if p == NULL {
+                    1.0
+                } else {
+                    closeness.get(&(p, c)).copied().unwrap_or(1.0)
+                }
+            };
+            let mut cands: HashMap<usize, (f64, f64)> = HashMap::new();
+            for &(p, c) in counts.keys() {
+                let x = cands.entry(c).or_default();
+                x.0 += 1.0;
+                x.1 += near(p, c);
+            }
+            theta = counts
+                .iter()
+                .map(|(&(p, c), &n)| {
+                    let total = totals.get(&c).copied().unwrap_or(1.0);
+                    let (k, sum_near) = cands.get(&c).copied().unwrap_or((1.0, 1.0));
+                    let pseudo = alpha * k * near(p, c) / sum_near.max(1e-9);
+                    ((p, c), (n + pseudo) / (total + alpha * k) * k)
+                })
+                .collect();
+        }
+        // Posteriors with the learned weights; support and lags from them.
         let mut next: HashMap<(usize, usize), f64> = HashMap::new();
         let mut lags: Vec<(f64, f64)> = Vec::new();
         posteriors = Vec::with_capacity(episodes.len());
         for (e, ep) in episodes.iter().enumerate() {
             let mut ep_post = Vec::with_capacity(ep.turns.len());
             for (k, child) in ep.turns.iter().enumerate() {
-                let ci = index.get(child.drone.as_str()).copied();
-                let mut w: Vec<f64> = (0..k)
-                    .map(|j| {
-                        let parent = &ep.turns[j];
-                        let lo = child.t_min() - parent.t_max();
-                        let hi = child.t_max() - parent.t_min();
-                        if hi <= 0.0 {
-                            return 0.0;
-                        }
-                        let density = interval_density(lo.max(0.0), hi, mu, sd);
-                        let link = match (ci, index.get(parent.drone.as_str())) {
-                            (Some(c), Some(&p)) => prior(p, c),
-                            _ => 1.0,
-                        };
-                        density * spatial[e][k][j] * link
+                let c = ids[e][k];
+                let mut w: Vec<f64> = likelihood[e][k]
+                    .iter()
+                    .enumerate()
+                    .map(|(j, &x)| match (ids[e][j], c) {
+                        (Some(p), Some(c)) => x * theta.get(&(p, c)).copied().unwrap_or(1.0),
+                        _ => x,
                     })
                     .collect();
-                let mean_prior = if k > 0 {
-                    spatial[e][k].iter().sum::<f64>() / k as f64
-                } else {
-                    1.0
-                };
-                let total: f64 = w.iter().sum::<f64>() + null * mean_prior;
-                if total > 0.0 {
+                let nw = c.map_or(1.0, |c| theta.get(&(NULL, c)).copied().unwrap_or(1.0));
+                let z: f64 = w.iter().sum::<f64>() + null * nw;
+                if z > 0.0 {
                     for x in &mut w {
-                        *x /= total;
+                        *x /= z;
                     }
                 }
                 for (j, &p) in w.iter().enumerate() {
@@ -270,7 +417,7 @@ pub fn graph_from_episodes(
                         continue;
                     }
                     let parent = &ep.turns[j];
-                    if let (Some(c), Some(&pi)) = (ci, index.get(parent.drone.as_str())) {
+                    if let (Some(c), Some(pi)) = (c, ids[e][j]) {
                         *next.entry((pi, c)).or_default() += p;
                     }
                     if parent.hidden_between.is_none() && child.hidden_between.is_none() {
@@ -282,12 +429,20 @@ pub fn graph_from_episodes(
             posteriors.push(ep_post);
         }
         support = next;
-        // The first rounds let the parent distributions form around the initial delay; then the
-        // delay follows the attributed lags (robustly: weighted median and MAD).
-        if !fixed && round >= 2 {
-            if let Some((med, mad)) = weighted_median_mad(&mut lags) {
-                mu = med;
-                sd = (1.4826 * mad).max(params.min_delay_sd_s);
+        // The first round lets the parent distributions form around the initial delay; then the
+        // delay window follows the confidently attributed lags: for a uniform law the 10 % and
+        // 90 % quantiles sit a tenth of the width inside its ends.
+        if !fixed && round + 1 < params.em_iterations.max(1) {
+            lags.retain(|&(_, w)| w >= 0.5);
+            if lags.len() >= 3 {
+                let q10 = weighted_quantile(&mut lags, 0.1);
+                let q90 = weighted_quantile(&mut lags, 0.9);
+                let width = ((q90 - q10) / 0.8).max(0.0);
+                model = DelayModel {
+                    lo: (q10 - 0.1 * width).max(0.0),
+                    hi: q90 + 0.1 * width,
+                    blur: params.min_delay_sd_s,
+                };
             }
         }
     }
@@ -368,10 +523,7 @@ pub fn graph_from_episodes(
     CommGraph {
         nodes,
         edges,
-        delay: DelayEstimate {
-            mean_s: mu,
-            sd_s: sd,
-        },
+        delay: model.estimate(),
         attributions,
         pair_support,
         pair_episodes,
@@ -431,26 +583,18 @@ fn first_hop_delay(episodes: &[Episode]) -> Option<f64> {
     lags.get(lags.len() / 2).copied()
 }
 
-/// Weighted median and weighted median absolute deviation of `(value, weight)` pairs.
-fn weighted_median_mad(values: &mut [(f64, f64)]) -> Option<(f64, f64)> {
-    fn median(v: &mut [(f64, f64)]) -> Option<f64> {
-        v.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let total: f64 = v.iter().map(|x| x.1).sum();
-        if total <= 0.0 {
-            return None;
+/// The weighted `q`-quantile of `(value, weight)` pairs (sorts them).
+fn weighted_quantile(values: &mut [(f64, f64)], q: f64) -> f64 {
+    values.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let total: f64 = values.iter().map(|x| x.1).sum();
+    let mut acc = 0.0;
+    for &(x, w) in values.iter() {
+        acc += w;
+        if acc >= q * total {
+            return x;
         }
-        let mut acc = 0.0;
-        for &(x, w) in v.iter() {
-            acc += w;
-            if acc >= total / 2.0 {
-                return Some(x);
-            }
-        }
-        v.last().map(|x| x.0)
     }
-    let med = median(values)?;
-    let mut dev: Vec<(f64, f64)> = values.iter().map(|&(x, w)| ((x - med).abs(), w)).collect();
-    Some((med, median(&mut dev)?))
+    values.last().map_or(0.0, |x| x.0)
 }
 
 #[cfg(test)]
@@ -510,6 +654,11 @@ mod tests {
             &Params::default(),
         );
         assert!((g.delay.mean_s - 1.0).abs() < 0.15, "delay {:?}", g.delay);
+        assert!(
+            g.delay.min_s > 0.5 && g.delay.max_s < 1.5,
+            "delay {:?}",
+            g.delay
+        );
         assert_eq!(g.edges.len(), 12, "{:?}", g.edges);
         assert!(g.edges.iter().all(|e| e.source == "h"), "{:?}", g.edges);
     }
@@ -579,6 +728,39 @@ mod tests {
                 ("a".into(), "b".into()),
                 ("b".into(), "c".into()),
                 ("b".into(), "d".into())
+            ],
+            "{:?}",
+            g.edges
+        );
+    }
+
+    #[test]
+    fn a_cousin_that_turns_at_about_the_right_time_is_not_a_parent() {
+        // r → a → x and r → b: x's lag from b wanders with two delays' jitter, from a with one.
+        let mut episodes = Vec::new();
+        for e in 0..25 {
+            let t0 = 30.0 * e as f64;
+            let j = |k: usize| (((e * 7 + k * 13) % 11) as f64 / 10.0 - 0.5) * 0.6;
+            let ta = t0 + 1.0 + j(1);
+            let tb = t0 + 1.0 + j(2);
+            let tx = ta + 1.0 + j(3);
+            let mut turns = vec![turn("r", t0), turn("a", ta), turn("b", tb), turn("x", tx)];
+            turns.sort_by(|a, b| a.t.total_cmp(&b.t));
+            episodes.push(Episode { turns });
+        }
+        let tracks: Vec<Resampled> = vec![];
+        let g = graph_from_episodes(
+            &episodes,
+            &labels(&["r", "a", "b", "x"]),
+            &Positions::new(&tracks),
+            &Params::default(),
+        );
+        assert_eq!(
+            undirected(&g),
+            [
+                ("a".into(), "r".into()),
+                ("a".into(), "x".into()),
+                ("b".into(), "r".into())
             ],
             "{:?}",
             g.edges

@@ -5,28 +5,42 @@
 //! simulator all call the same functions.
 //!
 //! Modules, in the order the data flows:
-//! - [`tracks`]: the track-stream formats (CSV and NDJSON, DESIGN section 3.1) to [`tracks::Tracks`].
-//! - [`truth`]: the ground-truth file `truth.json` (section 3.3), parser and writer.
-//! - [`topology`]: the topology names and the exact structural class of a known graph.
-//! - [`evaluate`]: scoring of turns, edges, verdicts and segments against the truth (section 6).
+//! - [`tracks`]: the track-stream formats (CSV and NDJSON, DESIGN section 3.1) to [`Tracks`].
+//! - [`resample`]: each drone onto a uniform time grid, split at long gaps.
+//! - [`smooth`]: CCMA, the curvature-corrected moving average.
+//! - [`turns`]: major turns from the heading change over a time window.
+//! - [`episodes`]: turns grouped into manoeuvres (cascades).
+//! - [`graph`]: the communication graph from the cascades, with the per-hop delay.
+//! - [`metrics`]: degrees, density, clustering, betweenness, critical drones.
+//! - [`classify`]: template scores and the verdict.
+//! - [`segments`]: changes of topology over time.
+//! - [`analysis`]: all stages in order, with progress and cancellation; [`report`] is its output.
+//! - [`truth`], [`evaluate`]: the ground truth and the scores against it.
+//! - [`topology`], [`params`]: topology names and exact classes; every tunable by name.
 //!
 //! Units everywhere: seconds for time, metres for positions, degrees for angles named `*_deg`.
 //! Positions are in a world frame with z up.
 #![deny(missing_docs)]
 
-pub mod evaluate;
-pub mod topology;
-pub mod tracks;
-pub mod truth;
-
-pub use topology::{Edge, Topology};
-pub use tracks::{Detections, Track, TrackInput, TrackPoint, Tracks};
-pub use truth::Truth;
+pub mod analysis;
 pub mod classify;
 pub mod episodes;
+pub mod evaluate;
 pub mod graph;
 pub mod metrics;
 pub mod params;
+pub mod report;
 pub mod resample;
+pub mod segments;
 pub mod smooth;
+pub mod topology;
+pub mod tracks;
+pub mod truth;
 pub mod turns;
+
+pub use analysis::{analyze, AnalysisError, Stage};
+pub use params::Params;
+pub use report::Report;
+pub use topology::{Edge, Topology};
+pub use tracks::{Detections, Track, TrackInput, TrackPoint, Tracks};
+pub use truth::Truth;

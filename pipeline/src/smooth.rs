@@ -454,6 +454,46 @@ pub fn ccma(points: &[P3], p: &Ccma) -> Result<Vec<P3>, SmoothError> {
     }
 }
 
+/// Smooths every segment of every resampled track with CCMA, half-widths given in seconds and
+/// rounded to samples of each segment's grid. Segments too short for the full filter are
+/// smoothed with `padding`, which works on any length of 3 or more.
+pub fn smooth_tracks(
+    tracks: &[crate::resample::Resampled],
+    ma_s: f64,
+    cc_s: f64,
+) -> Vec<crate::resample::Resampled> {
+    tracks
+        .iter()
+        .map(|tr| crate::resample::Resampled {
+            id: tr.id.clone(),
+            segments: tr
+                .segments
+                .iter()
+                .map(|seg| {
+                    let w_ma = ((ma_s / seg.dt_s).round() as usize).max(1);
+                    let w_cc = (cc_s / seg.dt_s).round() as usize;
+                    let boundary = if seg.points.len() > 2 * (w_ma + w_cc + 1) {
+                        Boundary::FillBoundary
+                    } else {
+                        Boundary::Padding
+                    };
+                    let p = Ccma {
+                        w_ma,
+                        w_cc,
+                        boundary,
+                        ..Ccma::default()
+                    };
+                    let points = ccma(&seg.points, &p).unwrap_or_else(|_| seg.points.clone());
+                    crate::resample::Segment {
+                        points,
+                        ..seg.clone()
+                    }
+                })
+                .collect(),
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -673,44 +713,4 @@ mod tests {
             "padding works on short paths"
         );
     }
-}
-
-/// Smooths every segment of every resampled track with CCMA, half-widths given in seconds and
-/// rounded to samples of each segment's grid. Segments too short for the full filter are
-/// smoothed with `padding`, which works on any length of 3 or more.
-pub fn smooth_tracks(
-    tracks: &[crate::resample::Resampled],
-    ma_s: f64,
-    cc_s: f64,
-) -> Vec<crate::resample::Resampled> {
-    tracks
-        .iter()
-        .map(|tr| crate::resample::Resampled {
-            id: tr.id.clone(),
-            segments: tr
-                .segments
-                .iter()
-                .map(|seg| {
-                    let w_ma = ((ma_s / seg.dt_s).round() as usize).max(1);
-                    let w_cc = (cc_s / seg.dt_s).round() as usize;
-                    let boundary = if seg.points.len() > 2 * (w_ma + w_cc + 1) {
-                        Boundary::FillBoundary
-                    } else {
-                        Boundary::Padding
-                    };
-                    let p = Ccma {
-                        w_ma,
-                        w_cc,
-                        boundary,
-                        ..Ccma::default()
-                    };
-                    let points = ccma(&seg.points, &p).unwrap_or_else(|_| seg.points.clone());
-                    crate::resample::Segment {
-                        points,
-                        ..seg.clone()
-                    }
-                })
-                .collect(),
-        })
-        .collect()
 }

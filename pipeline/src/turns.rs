@@ -13,7 +13,9 @@
 //! A drone hidden for a while still turned if its heading after the gap differs from its
 //! heading before it by a major angle: such a turn is reported with `hidden_between`, the
 //! interval it must lie in, so that later stages treat it as an uncertain time rather than as
-//! "did not turn".
+//! "did not turn". Where the headings cross at a clear angle, dead reckoning narrows the
+//! interval: flying straight along the old heading and then along the new one, the drone
+//! turned where the two lines meet.
 
 use serde::Serialize;
 
@@ -52,6 +54,11 @@ impl TurnEvent {
         self.hidden_between.map_or(self.t, |w| w[1])
     }
 }
+
+/// Least half-width of the interval a dead-reckoned hidden turn is placed in, seconds.
+const DEAD_RECKONING_MIN_S: f64 = 0.4;
+/// Half-width of that interval as a fraction of the hidden gap (speeds vary).
+const DEAD_RECKONING_FRACTION: f64 = 0.15;
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
@@ -175,8 +182,28 @@ fn hidden_turn(id: &str, before: &Segment, after: &Segment, params: &Params) -> 
     if angle < params.turn_min_deg || angle > params.turn_max_deg {
         return None;
     }
-    let lo = before.end_s() - params.turn_window_s / 2.0;
-    let hi = after.start_s() + params.turn_window_s / 2.0;
+    let (t_a, t_b) = (before.end_s(), after.start_s());
+    let mut lo = t_a - params.turn_window_s / 2.0;
+    let mut hi = t_b + params.turn_window_s / 2.0;
+    // Dead reckoning: flying straight along the old heading, then along the new one, the drone
+    // turned where the two lines meet. Split the displacement across the gap into a part along
+    // each heading; the time splits in the same ratio.
+    let h1 = sub(b[b.len() - 1], b[b.len() - 1 - w]);
+    let h2 = sub(a[w], a[0]);
+    let d = sub(a[0], b[b.len() - 1]);
+    let det = h1[0] * h2[1] - h1[1] * h2[0];
+    let scale = (h1[0].hypot(h1[1])) * (h2[0].hypot(h2[1]));
+    if scale > 0.0 && det.abs() > 0.3 * scale {
+        let alpha = (d[0] * h2[1] - d[1] * h2[0]) / det;
+        let beta = (h1[0] * d[1] - h1[1] * d[0]) / det;
+        let (la, lb) = (alpha * h1[0].hypot(h1[1]), beta * h2[0].hypot(h2[1]));
+        if alpha >= 0.0 && beta >= 0.0 && la + lb > 0.0 {
+            let tau = t_a + (t_b - t_a) * la / (la + lb);
+            let u = DEAD_RECKONING_MIN_S.max(DEAD_RECKONING_FRACTION * (t_b - t_a));
+            lo = lo.max(tau - u);
+            hi = hi.min(tau + u);
+        }
+    }
     let (pb, pa) = (b[b.len() - 1], a[0]);
     Some(TurnEvent {
         drone: id.to_string(),

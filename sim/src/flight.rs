@@ -31,6 +31,8 @@ const ALTITUDE_GAIN: f64 = 1.0;
 /// The formation pull never exceeds this fraction of the cruise speed, so it bends a drone's
 /// heading by at most about 11° and cannot fake or hide a major turn.
 const FORMATION_PULL_MAX: f64 = 0.2;
+/// Formation keeping resumes this long after the last turn of a manoeuvre, seconds.
+const MANOEUVRE_HOLD_S: f64 = 2.0;
 /// Heading change of a minor jink, degrees: well below the paper's 60° major-turn band.
 const JINK_DEG: (f64, f64) = (15.0, 40.0);
 /// Length of a minor jink, seconds.
@@ -145,6 +147,9 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimRun, SimError> {
     let mut next_manoeuvre =
         FIRST_MANOEUVRE_S.max(man.uniform(cfg.interval_min_s, cfg.interval_max_s));
     let mut episode: u32 = 0;
+    // Formation keeping pauses while a manoeuvre passes through the swarm: a drone that has
+    // turned is not pulled back towards drones that have not (that would blunt its turn).
+    let mut manoeuvre_until = f64::NEG_INFINITY;
     let mut turns: Vec<TruthTurn> = Vec::new();
     let mut hops: Vec<Hop> = Vec::new();
 
@@ -210,6 +215,7 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimRun, SimError> {
                 }
             }
             episode += 1;
+            manoeuvre_until = last + MANOEUVRE_HOLD_S;
             next_manoeuvre =
                 (t + man.uniform(cfg.interval_min_s, cfg.interval_max_s)).max(last + cfg.settle_s);
         }
@@ -241,9 +247,14 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimRun, SimError> {
             }
             let h = d.heading + d.wiggle + d.jink.map_or(0.0, |j| j.1);
             let speed = v * (1.0 + d.speed).max(0.2);
+            let gain = if t < manoeuvre_until {
+                0.0
+            } else {
+                cfg.formation_gain
+            };
             let mut pull = [
-                cfg.formation_gain * (c[0] + d.offset[0] - d.pos[0]),
-                cfg.formation_gain * (c[1] + d.offset[1] - d.pos[1]),
+                gain * (c[0] + d.offset[0] - d.pos[0]),
+                gain * (c[1] + d.offset[1] - d.pos[1]),
             ];
             let norm = pull[0].hypot(pull[1]);
             if norm > FORMATION_PULL_MAX * v {

@@ -1,0 +1,324 @@
+//! The whole analysis, from tracks to the report, stage by stage.
+//!
+//! [`analyze`] runs resampling, CCMA smoothing, turn detection, episodes, graph inference,
+//! metrics, classification, the role pattern and segments, reporting each stage to a progress
+//! callback and checking a cancellation flag between stages. Each stage is also a function of
+//! its own module, callable alone.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use crate::classify::{Verdict, classify};
+use crate::episodes::{Episode, episodes_from_turns};
+use crate::graph::{CommGraph, Positions, graph_from_episodes};
+use crate::metrics::metrics_from_graph;
+use crate::params::Params;
+use crate::report::{GraphReport, InputSummary, Pattern, Report, SCHEMA, SegmentReport};
+use crate::resample::{Resampled, resample};
+use crate::segments::change_points;
+use crate::smooth::smooth_tracks;
+use crate::topology::{Edge, Topology};
+use crate::tracks::Tracks;
+use crate::turns::turns_from_tracks;
+
+/// The stages, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Stage {
+    /// Onto a uniform grid.
+    Resample,
+    /// CCMA.
+    Smooth,
+    /// Turn detection.
+    Turns,
+    /// Grouping into episodes.
+    Episodes,
+    /// Communication-graph inference.
+    Graph,
+    /// Metrics, classification and the role pattern.
+    Classify,
+    /// Topology over time.
+    Segments,
+}
+
+impl Stage {
+    /// Every stage, in order.
+    pub const ALL: [Stage; 7] = [
+        Stage::Resample,
+        Stage::Smooth,
+        Stage::Turns,
+        Stage::Episodes,
+        Stage::Graph,
+        Stage::Classify,
+        Stage::Segments,
+    ];
+
+    /// The stage's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Resample => "resample",
+            Stage::Smooth => "smooth",
+            Stage::Turns => "turns",
+            Stage::Episodes => "episodes",
+            Stage::Graph => "graph",
+            Stage::Classify => "classify",
+            Stage::Segments => "segments",
+        }
+    }
+}
+
+/// Why an analysis did not produce a report.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AnalysisError {
+    /// The tracks hold no drone.
+    #[error("the tracks hold no drone")]
+    NoDrones,
+    /// The cancellation flag was raised.
+    #[error("cancelled before stage {0}")]
+    Cancelled(&'static str),
+}
+
+/// Analyses labeled tracks. `progress(stage, fraction)` is called as each stage starts, with
+/// the fraction of the work done; `cancel` is checked between stages.
+///
+/// # Errors
+/// [`AnalysisError::NoDrones`] for empty tracks; [`AnalysisError::Cancelled`] when `cancel`
+/// was raised.
+pub fn analyze(
+    tracks: &Tracks,
+    params: &Params,
+    progress: &mut dyn FnMut(Stage, f64),
+    cancel: &AtomicBool,
+) -> Result<Report, AnalysisError> {
+    if tracks.tracks.is_empty() {
+        return Err(AnalysisError::NoDrones);
+    }
+    let mut step = |stage: Stage| -> Result<(), AnalysisError> {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(AnalysisError::Cancelled(stage.name()));
+        }
+        let k = Stage::ALL.iter().position(|s| *s == stage).unwrap_or(0);
+        progress(stage, k as f64 / Stage::ALL.len() as f64);
+        Ok(())
+    };
+    let (t0, t1) = tracks.time_span().unwrap_or((0.0, 0.0));
+    let drones: Vec<String> = tracks.tracks.iter().map(|t| t.id.clone()).collect();
+
+    step(Stage::Resample)?;
+    let dt = 1.0 / params.resample_hz;
+    let resampled: Vec<Resampled> = tracks
+        .tracks
+        .iter()
+        .map(|t| resample(t, dt, params.max_gap_s))
+        .collect();
+    step(Stage::Smooth)?;
+    let smoothed = if params.smooth {
+        smooth_tracks(&resampled, params.smooth_ma_s, params.smooth_cc_s)
+    } else {
+        resampled
+    };
+    step(Stage::Turns)?;
+    let turns = turns_from_tracks(&smoothed, params);
+    step(Stage::Episodes)?;
+    let episodes = episodes_from_turns(&turns);
+    step(Stage::Graph)?;
+    let positions = Positions::new(&smoothed);
+    let (graph, verdict) = infer(&episodes, &drones, &positions, params);
+    step(Stage::Classify)?;
+    let undirected: Vec<(String, String)> = graph
+        .edges
+        .iter()
+        .map(|e| (e.source.clone(), e.target.clone()))
+        .collect();
+    let metrics = metrics_from_graph(&graph.nodes, &undirected);
+    let (pattern, roles) = pattern_and_roles(&episodes, &graph);
+    step(Stage::Segments)?;
+    let segments = segments(
+        &episodes, &graph, &verdict, &drones, &positions, params, t0, t1,
+    );
+
+    Ok(Report {
+        schema: SCHEMA,
+        input: InputSummary {
+            kind: "tracks",
+            drones: drones.len(),
+            duration_s: t1 - t0,
+            points: tracks.point_count(),
+        },
+        turns,
+        graph: GraphReport {
+            nodes: graph.nodes.clone(),
+            edges: graph.edges.clone(),
+            metrics,
+        },
+        verdict,
+        pattern,
+        roles,
+        segments,
+        delay: graph.delay,
+        evaluation: None,
+    })
+}
+
+/// Infers the graph of some episodes and classifies it over the drones that took part.
+pub fn infer(
+    episodes: &[Episode],
+    drones: &[String],
+    positions: &Positions<'_>,
+    params: &Params,
+) -> (CommGraph, Verdict) {
+    let graph = graph_from_episodes(episodes, drones, positions, params);
+    let mut active: Vec<&str> = episodes
+        .iter()
+        .filter(|e| e.turns.len() >= 2)
+        .flat_map(|e| e.turns.iter().map(|t| t.drone.as_str()))
+        .collect();
+    active.sort_unstable();
+    active.dedup();
+    let index: HashMap<&str, usize> = active.iter().enumerate().map(|(i, d)| (*d, i)).collect();
+    let links: Vec<(usize, usize, f64)> = graph
+        .edges
+        .iter()
+        .filter_map(|e| {
+            Some((
+                *index.get(e.source.as_str())?,
+                *index.get(e.target.as_str())?,
+                e.weight,
+            ))
+        })
+        .collect();
+    let useful = episodes.iter().filter(|e| e.turns.len() >= 2).count();
+    let verdict = classify(active.len(), &links, useful, params.tau);
+    (graph, verdict)
+}
+
+/// The waves of each episode (hops from the initiator along the attributed parents), the most
+/// common signature and its share, and each drone's role by its most common wave: 0 central,
+/// 1 frontline, beyond support.
+fn pattern_and_roles(
+    episodes: &[Episode],
+    graph: &CommGraph,
+) -> (Pattern, BTreeMap<String, String>) {
+    let mut signatures: BTreeMap<Vec<usize>, usize> = BTreeMap::new();
+    let mut waves_of: BTreeMap<String, BTreeMap<usize, usize>> = BTreeMap::new();
+    let mut counted = 0;
+    for (ep, attrs) in episodes.iter().zip(&graph.attributions) {
+        if ep.turns.len() < 2 {
+            continue;
+        }
+        counted += 1;
+        let mut depth = vec![0usize; ep.turns.len()];
+        for a in attrs.iter().skip(1) {
+            // Parents come earlier in the episode, so their depth is known; a turn without a
+            // likely parent counts as a first wave.
+            depth[a.child] = a.parent.map_or(1, |p| depth[p] + 1);
+        }
+        let top = depth.iter().copied().max().unwrap_or(0);
+        let mut sig = vec![0usize; top + 1];
+        for (k, &d) in depth.iter().enumerate() {
+            sig[d] += 1;
+            *waves_of
+                .entry(ep.turns[k].drone.clone())
+                .or_default()
+                .entry(d)
+                .or_default() += 1;
+        }
+        sig.retain(|&c| c > 0);
+        *signatures.entry(sig).or_default() += 1;
+    }
+    let (signature, count) = signatures
+        .into_iter()
+        .max_by(|a, b| a.1.cmp(&b.1).then_with(|| b.0.cmp(&a.0)))
+        .unwrap_or((Vec::new(), 0));
+    let share = if counted > 0 {
+        count as f64 / counted as f64
+    } else {
+        0.0
+    };
+    let roles = waves_of
+        .into_iter()
+        .map(|(d, waves)| {
+            let wave = waves
+                .into_iter()
+                .max_by(|a, b| a.1.cmp(&b.1).then_with(|| b.0.cmp(&a.0)))
+                .map_or(0, |w| w.0);
+            let role = match wave {
+                0 => "central",
+                1 => "frontline",
+                _ => "support",
+            };
+            (d, role.to_string())
+        })
+        .collect();
+    (
+        Pattern {
+            signature,
+            share,
+            episodes: counted,
+        },
+        roles,
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+fn segments(
+    episodes: &[Episode],
+    graph: &CommGraph,
+    verdict: &Verdict,
+    drones: &[String],
+    positions: &Positions<'_>,
+    params: &Params,
+    t0: f64,
+    t1: f64,
+) -> Vec<SegmentReport> {
+    let edges_of = |g: &CommGraph| -> Vec<Edge> {
+        g.edges
+            .iter()
+            .map(|e| Edge::new(e.source.clone(), e.target.clone()))
+            .collect()
+    };
+    let mut classify_range = |r: std::ops::Range<usize>| -> Topology {
+        infer(&episodes[r], drones, positions, params).1.topology
+    };
+    let cuts = change_points(
+        episodes,
+        graph,
+        params.segment_min_episodes,
+        params.change_threshold,
+        &mut classify_range,
+    );
+    if cuts.is_empty() {
+        return vec![SegmentReport {
+            start_s: t0,
+            end_s: t1,
+            topology: verdict.topology,
+            confidence: verdict.confidence,
+            edges: edges_of(graph),
+        }];
+    }
+    let mut bounds = vec![0];
+    bounds.extend(&cuts);
+    bounds.push(episodes.len());
+    let mut out = Vec::new();
+    for w in bounds.windows(2) {
+        let (g, v) = infer(&episodes[w[0]..w[1]], drones, positions, params);
+        let start = if w[0] == 0 {
+            t0
+        } else {
+            0.5 * (episodes[w[0] - 1].end_s() + episodes[w[0]].start_s())
+        };
+        let end = if w[1] == episodes.len() {
+            t1
+        } else {
+            0.5 * (episodes[w[1] - 1].end_s() + episodes[w[1]].start_s())
+        };
+        out.push(SegmentReport {
+            start_s: start,
+            end_s: end,
+            topology: v.topology,
+            confidence: v.confidence,
+            edges: edges_of(&g),
+        });
+    }
+    out
+}
