@@ -2,6 +2,8 @@
 
 use clap::{Parser, Subcommand};
 
+use crate::analyze::{AnalyzeArgs, SmoothArgs};
+use crate::experiments::ExperimentsArgs;
 use crate::simulate::SimulateArgs;
 
 /// Infers the communication topology of a drone swarm from its 3D tracks.
@@ -16,8 +18,14 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Infer the communication topology from a track file.
+    Analyze(AnalyzeArgs),
     /// Simulate a swarm flight and write its tracks and ground truth.
     Simulate(Box<SimulateArgs>),
+    /// Smooth each drone's track with CCMA and print the CSV.
+    Smooth(SmoothArgs),
+    /// Run the paper's experiments (and harder ones) on simulated swarms and print the table.
+    Experiments(ExperimentsArgs),
 }
 
 /// Runs one parsed command line.
@@ -26,6 +34,9 @@ pub enum Command {
 /// Whatever the command met: bad settings, unreadable or unwritable files.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Analyze(args) => crate::analyze::run(&args),
         Command::Simulate(args) => crate::simulate::run(&args),
+        Command::Smooth(args) => crate::analyze::run_smooth(&args),
+        Command::Experiments(args) => crate::experiments::run(&args),
     }
 }

@@ -4,5 +4,7 @@
 //! `swarmtopo-pipeline` (the analysis, which does no I/O) and `swarmtopo-sim` (the simulator).
 #![deny(missing_docs)]
 
+pub mod analyze;
 pub mod cli;
+pub mod experiments;
 pub mod simulate;

@@ -1,0 +1,256 @@
+//! `swarmtopo analyze` and `swarmtopo smooth`: the analysis of a track file, and CCMA alone.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{Context as _, bail};
+use clap::Args;
+use swarmtopo_pipeline::evaluate::evaluate;
+use swarmtopo_pipeline::smooth::{Boundary, Ccma, Kernel, ccma};
+use swarmtopo_pipeline::tracks::{ParseLimits, parse_tracks, tracks_to_csv};
+use swarmtopo_pipeline::{Params, Report, TrackInput, Tracks, Truth, analyze};
+
+/// Settings of `swarmtopo analyze`.
+#[derive(Debug, Clone, Args)]
+pub struct AnalyzeArgs {
+    /// Track file: CSV with a header naming t,id,x,y,z (any order), or NDJSON.
+    pub input: PathBuf,
+    /// Print the version-1 report as JSON instead of a summary.
+    #[arg(long)]
+    pub json: bool,
+    /// Ground truth (truth.json): adds an evaluation to the report.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+    /// Write the tracks the analysis used as CSV t,id,x,y,z.
+    #[arg(long)]
+    pub tracks_out: Option<PathBuf>,
+    /// Set an analysis parameter, e.g. --param tau=0.6 (repeatable; --param list shows them all).
+    #[arg(long = "param", value_name = "NAME=VALUE")]
+    pub params: Vec<String>,
+}
+
+/// Reads and parses a track file into labeled tracks.
+///
+/// # Errors
+/// An unreadable file, a malformed one (with the line and field), unlabeled detections, or a
+/// stereo archive.
+pub fn read_tracks(path: &Path) -> anyhow::Result<Tracks> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    if bytes.starts_with(b"PK\x03\x04")
+        || bytes.starts_with(b"\x1f\x8b")
+        || bytes.get(257..262) == Some(b"ustar")
+    {
+        bail!(
+            "{}: stereo clip archives are not supported by this build yet; give a track file (CSV or NDJSON)",
+            path.display()
+        );
+    }
+    match parse_tracks(&bytes, ParseLimits::default())
+        .with_context(|| path.display().to_string())?
+    {
+        TrackInput::Labeled(t) => Ok(t),
+        TrackInput::Unlabeled(_) => bail!(
+            "{}: the rows carry no drone id; unlabeled detections need the tracker, which this build does not have yet",
+            path.display()
+        ),
+    }
+}
+
+/// The analysis parameters from `--param` pairs.
+///
+/// # Errors
+/// An unknown name or a bad value.
+pub fn params_from(pairs: &[String]) -> anyhow::Result<Params> {
+    let mut p = Params::default();
+    p.apply(pairs.iter().map(String::as_str))?;
+    Ok(p)
+}
+
+/// Runs `swarmtopo analyze`.
+///
+/// # Errors
+/// Bad input, bad parameters, or an unwritable output file.
+pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
+    if args.params.iter().any(|p| p == "list") {
+        print!("{}", Params::default().describe());
+        return Ok(());
+    }
+    let params = params_from(&args.params)?;
+    let truth = match &args.truth {
+        Some(path) => {
+            let bytes =
+                std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+            Some(Truth::from_json(&bytes).with_context(|| path.display().to_string())?)
+        }
+        None => None,
+    };
+    let tracks = read_tracks(&args.input)?;
+    let mut report = analyze(&tracks, &params, &mut |_, _| {}, &AtomicBool::new(false))?;
+    if let Some(truth) = &truth {
+        let (t0, t1) = tracks.time_span().unwrap_or((0.0, 0.0));
+        report.evaluation = Some(evaluate(&report.findings(), truth, t0, t1));
+    }
+    if let Some(path) = &args.tracks_out {
+        std::fs::write(path, tracks_to_csv(&tracks))
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    if args.json {
+        println!("{}", report.to_json());
+    } else {
+        print!("{}", summary(&report));
+    }
+    Ok(())
+}
+
+/// The readable summary of a report.
+pub fn summary(r: &Report) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{} drones, {:.1} s, {} points: {} turns in {} episodes, per-hop delay {:.2} s (± {:.2})",
+        r.input.drones,
+        r.input.duration_s,
+        r.input.points,
+        r.turns.len(),
+        r.pattern.episodes,
+        r.delay.mean_s,
+        r.delay.sd_s
+    );
+    let _ = writeln!(
+        s,
+        "verdict: {} (confidence {:.2})",
+        r.verdict.topology, r.verdict.confidence
+    );
+    let scores: Vec<String> = r
+        .verdict
+        .scores
+        .iter()
+        .map(|(t, v)| format!("{t} {v:.2}"))
+        .collect();
+    let _ = writeln!(s, "  scores: {}", scores.join(", "));
+    let _ = writeln!(s, "links ({}):", r.graph.edges.len());
+    for e in &r.graph.edges {
+        let _ = writeln!(
+            s,
+            "  {} -> {}  weight {:.2}  support {}  lag {:.2} s",
+            e.source, e.target, e.weight, e.support, e.lag_s
+        );
+    }
+    let m = &r.graph.metrics;
+    let _ = writeln!(
+        s,
+        "density {:.3}, clustering {:.3}",
+        m.density, m.clustering
+    );
+    let critical = if m.critical.is_empty() {
+        "none".to_string()
+    } else {
+        m.critical.join(", ")
+    };
+    let _ = writeln!(s, "critical drones: {critical}");
+    if let Some((d, n)) = &m.most_critical {
+        let _ = writeln!(s, "  losing {d} cuts off {n}");
+    }
+    let _ = writeln!(
+        s,
+        "pattern: {:?} in {:.0} % of {} episodes",
+        r.pattern.signature,
+        100.0 * r.pattern.share,
+        r.pattern.episodes
+    );
+    let mut roles: Vec<(&String, &String)> = r.roles.iter().collect();
+    roles.sort_by(|a, b| swarmtopo_pipeline::topology::cmp_labels(a.0, b.0));
+    let roles: Vec<String> = roles
+        .iter()
+        .map(|(d, role)| format!("{d} {role}"))
+        .collect();
+    let _ = writeln!(s, "roles: {}", roles.join(", "));
+    let _ = writeln!(s, "segments:");
+    for seg in &r.segments {
+        let _ = writeln!(
+            s,
+            "  {:.1}-{:.1} s: {} ({:.2})",
+            seg.start_s, seg.end_s, seg.topology, seg.confidence
+        );
+    }
+    if let Some(ev) = &r.evaluation {
+        let _ = writeln!(
+            s,
+            "evaluation: verdict {} (truth {}); links P {:.2} R {:.2} F1 {:.2}; turns P {:.2} R {:.2} accuracy {:.2}",
+            if ev.verdict_correct { "right" } else { "wrong" },
+            ev.truth_topology,
+            ev.edges.precision,
+            ev.edges.recall,
+            ev.edges.f1,
+            ev.turns.precision,
+            ev.turns.recall,
+            ev.turns.accuracy
+        );
+        if let Some(seg) = &ev.segments {
+            let _ = writeln!(
+                s,
+                "  segments: topology right {:.0} % of the time",
+                100.0 * seg.agreement
+            );
+        }
+    }
+    s
+}
+
+/// Settings of `swarmtopo smooth`.
+#[derive(Debug, Clone, Args)]
+pub struct SmoothArgs {
+    /// Track file (CSV or NDJSON with ids).
+    pub input: PathBuf,
+    /// Moving-average half-width, samples (the paper: 30).
+    #[arg(long, default_value_t = 30)]
+    pub w_ma: usize,
+    /// Curvature-correction half-width, samples (the paper: 30).
+    #[arg(long, default_value_t = 30)]
+    pub w_cc: usize,
+    /// Kernel of both averages: uniform, pascal, hanning or normal (rho 0.99).
+    #[arg(long, default_value = "hanning")]
+    pub kernel: String,
+    /// Boundary mode: none, padding, wrapping or fill_boundary.
+    #[arg(long, default_value = "padding")]
+    pub mode: String,
+    /// A plain moving average, without the curvature correction.
+    #[arg(long)]
+    pub no_correction: bool,
+}
+
+/// Runs `swarmtopo smooth`: every drone's points, in time order, smoothed as a path by sample
+/// index, written as CSV t,id,x,y,z to stdout. With mode `none` each output point keeps the
+/// time of the input point it stands for.
+///
+/// # Errors
+/// Bad input, a bad setting, or a drone with too few points for the filter.
+pub fn run_smooth(args: &SmoothArgs) -> anyhow::Result<()> {
+    let kernel: Kernel = args.kernel.parse().map_err(anyhow::Error::msg)?;
+    let boundary: Boundary = args.mode.parse().map_err(anyhow::Error::msg)?;
+    let p = Ccma {
+        w_ma: args.w_ma,
+        w_cc: args.w_cc,
+        kernel_ma: kernel,
+        kernel_cc: kernel,
+        boundary,
+        correction: !args.no_correction,
+    };
+    let tracks = read_tracks(&args.input)?;
+    let mut out = String::from("t,id,x,y,z\n");
+    for track in &tracks.tracks {
+        let pts: Vec<[f64; 3]> = track.points.iter().map(|p| [p.x, p.y, p.z]).collect();
+        let smoothed = ccma(&pts, &p).with_context(|| format!("drone {}", track.id))?;
+        let skip = (track.points.len() - smoothed.len()) / 2;
+        for (q, src) in smoothed.iter().zip(&track.points[skip..]) {
+            let _ = writeln!(
+                out,
+                "{:.6},{},{:.4},{:.4},{:.4}",
+                src.t, track.id, q[0], q[1], q[2]
+            );
+        }
+    }
+    print!("{out}");
+    Ok(())
+}

@@ -1,0 +1,304 @@
+//! `swarmtopo experiments`: the paper's experiments, and harder ones, as a reproducible
+//! benchmark on simulated swarms.
+//!
+//! Every row runs several seeds; rows marked "mixed" cycle through all six generated
+//! topologies (star, star-arms, ring, mesh, tree, line) so that no row favours one. The paper's
+//! figures are its "percentage of pattern" per experiment (section 5.1); its turn precision and
+//! recall were 73-76 %.
+
+use std::sync::Mutex;
+use std::sync::atomic::AtomicBool;
+
+use clap::Args;
+use swarmtopo_pipeline::evaluate::evaluate;
+use swarmtopo_pipeline::{Params, TrackInput, analyze};
+use swarmtopo_sim::{DelaySpec, InitiatorSpec, SimConfig, TopologyChange, TopologySpec, simulate};
+
+/// Settings of `swarmtopo experiments`.
+#[derive(Debug, Clone, Args)]
+pub struct ExperimentsArgs {
+    /// Seeds per row.
+    #[arg(long, default_value_t = 6)]
+    pub seeds: u64,
+    /// Length of each simulated flight, seconds.
+    #[arg(long, default_value_t = 300.0)]
+    pub duration: f64,
+    /// Worker threads [default: the number of cores].
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Set an analysis parameter for every run, e.g. --param tau=0.6 (repeatable).
+    #[arg(long = "param", value_name = "NAME=VALUE")]
+    pub params: Vec<String>,
+}
+
+/// One row of the table.
+struct Row {
+    name: &'static str,
+    paper: &'static str,
+    /// Counts towards the targets of DESIGN section 7.
+    target: bool,
+    config: Box<dyn Fn(u64) -> SimConfig + Sync>,
+}
+
+const MIXED: [TopologySpec; 6] = TopologySpec::GENERATED;
+
+fn mixed(seed: u64, drones: usize) -> TopologySpec {
+    let t = MIXED[(seed as usize) % MIXED.len()].clone();
+    if drones < 6 && t == TopologySpec::Tree {
+        TopologySpec::StarArms
+    } else {
+        t
+    }
+}
+
+fn rows(duration: f64) -> Vec<Row> {
+    let base = move |seed: u64| SimConfig {
+        seed,
+        duration_s: duration,
+        ..SimConfig::default()
+    };
+    let delay = |d: f64| DelaySpec {
+        mean_s: d,
+        jitter_s: 0.3 * d,
+    };
+    let mut rows: Vec<Row> = vec![
+        Row {
+            name: "star, 9 drones (5.1.1)",
+            paper: "70 %",
+            target: true,
+            config: Box::new(move |s| SimConfig {
+                topology: TopologySpec::StarArms,
+                ..base(s)
+            }),
+        },
+        Row {
+            name: "ring, 9 drones (5.1.2)",
+            paper: "68.75 %",
+            target: true,
+            config: Box::new(move |s| SimConfig {
+                topology: TopologySpec::Ring,
+                ..base(s)
+            }),
+        },
+        Row {
+            name: "mesh, 9 drones (5.1.3)",
+            paper: "75 %",
+            target: true,
+            config: Box::new(move |s| SimConfig {
+                topology: TopologySpec::Mesh,
+                ..base(s)
+            }),
+        },
+        Row {
+            name: "30 % occlusion, mixed (5.1.4)",
+            paper: "78 %",
+            target: true,
+            config: Box::new(move |s| SimConfig {
+                topology: mixed(s, 9),
+                occlusion: 0.3,
+                ..base(s)
+            }),
+        },
+        Row {
+            name: "ring -> mesh at half time (5.1.5)",
+            paper: "-",
+            target: true,
+            config: Box::new(move |s| SimConfig {
+                topology: TopologySpec::Ring,
+                duration_s: duration * 4.0 / 3.0,
+                change: Some(TopologyChange {
+                    at_s: duration * 2.0 / 3.0,
+                    to: TopologySpec::Mesh,
+                }),
+                ..base(s)
+            }),
+        },
+    ];
+    for (name, d, target) in [
+        ("delay 0.02 s/hop, mixed", 0.02, false),
+        ("delay 0.2 s/hop, mixed", 0.2, true),
+        ("delay 0.5 s/hop, mixed", 0.5, true),
+        ("delay 1 s/hop, mixed", 1.0, true),
+        ("delay 2 s/hop, mixed", 2.0, true),
+    ] {
+        rows.push(Row {
+            name,
+            paper: "-",
+            target,
+            config: Box::new(move |s| SimConfig {
+                topology: mixed(s, 9),
+                delay: delay(d),
+                ..base(s)
+            }),
+        });
+    }
+    for (name, n) in [
+        ("5 drones, mixed", 5usize),
+        ("15 drones, mixed", 15),
+        ("30 drones, mixed", 30),
+    ] {
+        rows.push(Row {
+            name,
+            paper: "-",
+            target: true,
+            config: Box::new(move |s| SimConfig {
+                topology: mixed(s, n),
+                drones: n,
+                ..base(s)
+            }),
+        });
+    }
+    rows.push(Row {
+        name: "random initiators, mixed",
+        paper: "-",
+        target: true,
+        config: Box::new(move |s| SimConfig {
+            topology: mixed(s, 9),
+            initiator: InitiatorSpec::Random,
+            ..base(s)
+        }),
+    });
+    rows.push(Row {
+        name: "jitter ±60 % of delay, mixed",
+        paper: "-",
+        target: true,
+        config: Box::new(move |s| SimConfig {
+            topology: mixed(s, 9),
+            delay: DelaySpec {
+                mean_s: 1.0,
+                jitter_s: 0.6,
+            },
+            ..base(s)
+        }),
+    });
+    rows.push(Row {
+        name: "noise 5 cm, mixed",
+        paper: "-",
+        target: true,
+        config: Box::new(move |s| SimConfig {
+            topology: mixed(s, 9),
+            noise_m: 0.05,
+            ..base(s)
+        }),
+    });
+    rows
+}
+
+/// The scores of one run.
+#[derive(Debug, Clone, Copy, Default)]
+struct Outcome {
+    verdict: f64,
+    f1: f64,
+    turn_p: f64,
+    turn_r: f64,
+    turn_acc: f64,
+    share: f64,
+}
+
+fn run_one(cfg: &SimConfig, params: &Params) -> anyhow::Result<Outcome> {
+    let run = simulate(cfg)?;
+    let TrackInput::Labeled(tracks) = &run.observed else {
+        anyhow::bail!("labeled output expected")
+    };
+    let report = analyze(tracks, params, &mut |_, _| {}, &AtomicBool::new(false))?;
+    let ev = evaluate(&report.findings(), &run.truth, 0.0, cfg.duration_s);
+    let verdict = match &ev.segments {
+        Some(seg) => seg.agreement,
+        None => f64::from(u8::from(ev.verdict_correct)),
+    };
+    Ok(Outcome {
+        verdict,
+        f1: ev.edges.f1,
+        turn_p: ev.turns.precision,
+        turn_r: ev.turns.recall,
+        turn_acc: ev.turns.accuracy,
+        share: report.pattern.share,
+    })
+}
+
+/// Runs every row and prints the table.
+///
+/// # Errors
+/// A bad parameter or a failed simulation.
+pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
+    let mut params = Params::default();
+    params.apply(args.params.iter().map(String::as_str))?;
+    let rows = rows(args.duration);
+    let jobs: Vec<(usize, u64)> = (0..rows.len())
+        .flat_map(|r| (1..=args.seeds).map(move |s| (r, s)))
+        .collect();
+    let results: Mutex<Vec<Vec<Outcome>>> = Mutex::new(vec![Vec::new(); rows.len()]);
+    let next = Mutex::new(0usize);
+    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let started = std::time::Instant::now();
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| {
+                loop {
+                    let i = {
+                        let mut n = next.lock().unwrap_or_else(|e| e.into_inner());
+                        let i = *n;
+                        *n += 1;
+                        i
+                    };
+                    let Some(&(r, seed)) = jobs.get(i) else { break };
+                    match run_one(&(rows[r].config)(seed), &params) {
+                        Ok(o) => results.lock().unwrap_or_else(|e| e.into_inner())[r].push(o),
+                        Err(e) => *failure.lock().unwrap_or_else(|e| e.into_inner()) = Some(e),
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = failure.into_inner().unwrap_or_else(|e| e.into_inner()) {
+        return Err(e);
+    }
+    let results = results.into_inner().unwrap_or_else(|e| e.into_inner());
+    println!(
+        "| experiment | paper | runs | verdict | edge F1 | turn P | turn R | turn acc | pattern share |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let mean = |v: &[Outcome], f: fn(&Outcome) -> f64| {
+        v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
+    };
+    let mut all: Vec<Outcome> = Vec::new();
+    for (row, outs) in rows.iter().zip(&results) {
+        println!(
+            "| {} | {} | {} | {:.0} % | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} % |",
+            row.name,
+            row.paper,
+            outs.len(),
+            100.0 * mean(outs, |o| o.verdict),
+            mean(outs, |o| o.f1),
+            mean(outs, |o| o.turn_p),
+            mean(outs, |o| o.turn_r),
+            mean(outs, |o| o.turn_acc),
+            100.0 * mean(outs, |o| o.share),
+        );
+        if row.target {
+            all.extend(outs);
+        }
+    }
+    let (v, f1, p, r) = (
+        mean(&all, |o| o.verdict),
+        mean(&all, |o| o.f1),
+        mean(&all, |o| o.turn_p),
+        mean(&all, |o| o.turn_r),
+    );
+    println!();
+    println!(
+        "over the rows with a target ({} runs): verdict {:.1} % (target 95 %), edge F1 {:.3} (0.90), turn P {:.3} / R {:.3} (0.90); {:.0} s on {} threads",
+        all.len(),
+        100.0 * v,
+        f1,
+        p,
+        r,
+        started.elapsed().as_secs_f64(),
+        threads
+    );
+    Ok(())
+}
