@@ -38,7 +38,7 @@ pub mod tracks;
 pub mod truth;
 pub mod turns;
 
-pub use analysis::{analyze, AnalysisError, Stage};
+pub use analysis::{AnalysisError, Stage, analyze};
 pub use params::Params;
 pub use report::Report;
 pub use topology::{Edge, Topology};

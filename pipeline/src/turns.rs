@@ -58,7 +58,7 @@ impl TurnEvent {
 /// Least half-width of the interval a dead-reckoned hidden turn is placed in, seconds.
 const DEAD_RECKONING_MIN_S: f64 = 0.4;
 /// Half-width of that interval as a fraction of the hidden gap (speeds vary).
-const DEAD_RECKONING_FRACTION: f64 = 0.15;
+const DEAD_RECKONING_FRACTION: f64 = 0.25;
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
@@ -83,8 +83,9 @@ pub fn turns_from_tracks(tracks: &[Resampled], params: &Params) -> Vec<TurnEvent
     let mut all = Vec::new();
     for track in tracks {
         let mut mine = Vec::new();
-        for seg in &track.segments {
-            turns_in_segment(&track.id, seg, params, &mut mine);
+        let last = track.segments.len().saturating_sub(1);
+        for (i, seg) in track.segments.iter().enumerate() {
+            turns_in_segment(&track.id, seg, (i > 0, i < last), params, &mut mine);
         }
         for pair in track.segments.windows(2) {
             if let Some(e) = hidden_turn(&track.id, &pair[0], &pair[1], params) {
@@ -105,7 +106,13 @@ pub fn turns_from_tracks(tracks: &[Resampled], params: &Params) -> Vec<TurnEvent
     all
 }
 
-fn turns_in_segment(id: &str, seg: &Segment, params: &Params, out: &mut Vec<TurnEvent>) {
+fn turns_in_segment(
+    id: &str,
+    seg: &Segment,
+    (seg_starts_after_gap, seg_ends_before_gap): (bool, bool),
+    params: &Params,
+    out: &mut Vec<TurnEvent>,
+) {
     let w = (params.turn_window_s / seg.dt_s).round().max(1.0) as usize;
     let p = &seg.points;
     if p.len() < 2 * w + 1 {
@@ -138,6 +145,12 @@ fn turns_in_segment(id: &str, seg: &Segment, params: &Params, out: &mut Vec<Turn
         if peak > params.turn_max_deg {
             continue;
         }
+        // A peak on the first or last sample with both windows inside the segment may lie
+        // beyond it (the drone was hidden as it turned): that turn is left to the hidden-turn
+        // detector, which sees across the gap.
+        if (k == w && seg_starts_after_gap) || (k + w + 1 == p.len() && seg_ends_before_gap) {
+            continue;
+        }
         // Parabolic refinement of the peak between samples.
         let mut offset = 0.0;
         if k > 0 && k + 1 < angles.len() {
@@ -168,29 +181,33 @@ fn hidden_turn(id: &str, before: &Segment, after: &Segment, params: &Params) -> 
         return None;
     }
     let w = (params.turn_window_s / before.dt_s).round().max(1.0) as usize;
-    if before.points.len() <= w || after.points.len() <= w {
+    let (b, a) = (&before.points, &after.points);
+    if b.len() <= w || a.len() <= w {
         return None;
     }
-    let b = &before.points;
-    let a = &after.points;
+    // The visible detector sees turns up to one window before the gap and from one window after
+    // it; this one covers what lies between. Headings are taken a window away from the gap when
+    // the segments are long enough, so that a turn just before (or after) the gap does not
+    // blur them.
+    let (ib, ia) = (
+        b.len() - 1 - if b.len() > 2 * w { w } else { 0 },
+        if a.len() > 2 * w { w } else { 0 },
+    );
+    let (pb, pa) = (b[ib], a[ia]);
+    let h1 = sub(pb, b[ib - w]);
+    let h2 = sub(a[ia + w], pa);
     let min_disp = params.hover_speed_mps * params.turn_window_s;
-    let angle = angle_between(
-        sub(b[b.len() - 1], b[b.len() - 1 - w]),
-        sub(a[w], a[0]),
-        min_disp,
-    )?;
+    let angle = angle_between(h1, h2, min_disp)?;
     if angle < params.turn_min_deg || angle > params.turn_max_deg {
         return None;
     }
-    let (t_a, t_b) = (before.end_s(), after.start_s());
-    let mut lo = t_a - params.turn_window_s / 2.0;
-    let mut hi = t_b + params.turn_window_s / 2.0;
+    let (t_a, t_b) = (before.time(ib), after.time(ia));
+    let mut lo = t_a;
+    let mut hi = t_b;
     // Dead reckoning: flying straight along the old heading, then along the new one, the drone
     // turned where the two lines meet. Split the displacement across the gap into a part along
     // each heading; the time splits in the same ratio.
-    let h1 = sub(b[b.len() - 1], b[b.len() - 1 - w]);
-    let h2 = sub(a[w], a[0]);
-    let d = sub(a[0], b[b.len() - 1]);
+    let d = sub(pa, pb);
     let det = h1[0] * h2[1] - h1[1] * h2[0];
     let scale = (h1[0].hypot(h1[1])) * (h2[0].hypot(h2[1]));
     if scale > 0.0 && det.abs() > 0.3 * scale {
@@ -204,7 +221,6 @@ fn hidden_turn(id: &str, before: &Segment, after: &Segment, params: &Params) -> 
             hi = hi.min(tau + u);
         }
     }
-    let (pb, pa) = (b[b.len() - 1], a[0]);
     Some(TurnEvent {
         drone: id.to_string(),
         t: 0.5 * (lo + hi),
