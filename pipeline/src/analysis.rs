@@ -133,6 +133,7 @@ pub fn analyze(
     let metrics = metrics_from_graph(&graph.nodes, &undirected);
     let (pattern, roles) = pattern_and_roles(&episodes, &graph);
     step(Stage::Segments)?;
+    let notes = notes_on(&episodes, &turns, &graph, params);
     let segments = segments(
         &episodes, &graph, &verdict, &drones, &positions, params, t0, t1,
     );
@@ -156,8 +157,64 @@ pub fn analyze(
         roles,
         segments,
         delay: graph.delay,
+        notes,
         evaluation: None,
     })
+}
+
+/// A per-hop delay below this many turn-time spreads (`min_delay_sd_s`) cannot be resolved.
+const RESOLUTION_SDS: f64 = 1.5;
+/// Share of episodes with one initiator above which the flight counts as single-initiator.
+const SINGLE_INITIATOR_SHARE: f64 = 0.9;
+/// How much tree-like verdicts are trusted when every manoeuvre started at one drone.
+const SINGLE_INITIATOR_DISCOUNT: f64 = 0.8;
+
+/// The drone that started (nearly) every episode, when there is one and at least three episodes.
+fn single_initiator(episodes: &[Episode]) -> Option<String> {
+    let mut count: BTreeMap<&str, usize> = BTreeMap::new();
+    let useful: Vec<&Episode> = episodes.iter().filter(|e| e.turns.len() >= 2).collect();
+    for e in &useful {
+        if let Some(i) = e.initiator() {
+            *count.entry(i).or_default() += 1;
+        }
+    }
+    let (who, n) = count.into_iter().max_by_key(|(_, n)| *n)?;
+    (useful.len() >= 3 && n as f64 >= SINGLE_INITIATOR_SHARE * useful.len() as f64)
+        .then(|| who.to_string())
+}
+
+/// Plain-language caveats about what this flight can and cannot show.
+fn notes_on(
+    episodes: &[Episode],
+    turns: &[crate::turns::TurnEvent],
+    graph: &CommGraph,
+    params: &Params,
+) -> Vec<String> {
+    let mut notes = Vec::new();
+    if graph.delay.mean_s < RESOLUTION_SDS * params.min_delay_sd_s && !episodes.is_empty() {
+        notes.push(format!(
+            "the per-hop delay ({:.3} s) is below what turn times resolve ({:.2} s): who turned first is noise, so the verdict is discounted",
+            graph.delay.mean_s,
+            RESOLUTION_SDS * params.min_delay_sd_s
+        ));
+    }
+    let useful = episodes.iter().filter(|e| e.turns.len() >= 2).count();
+    if useful < 3 {
+        notes.push(format!("only {useful} manoeuvres with more than one drone turning: too few to be sure of the graph"));
+    }
+    if let Some(who) = single_initiator(episodes) {
+        notes.push(format!(
+            "every manoeuvre started at drone {who}: links that never carried a manoeuvre first cannot be seen, so a mesh may look like a tree (confidence of star, tree and line lowered)"
+        ));
+    }
+    let hidden = turns.iter().filter(|t| t.hidden_between.is_some()).count();
+    if hidden > 0 {
+        notes.push(format!(
+            "{hidden} of {} turns were made while the drone was hidden; their times are estimated",
+            turns.len()
+        ));
+    }
+    notes
 }
 
 /// Infers the graph of some episodes and classifies it over the drones that took part.
@@ -188,7 +245,32 @@ pub fn infer(
         })
         .collect();
     let useful = episodes.iter().filter(|e| e.turns.len() >= 2).count();
-    let verdict = classify(active.len(), &links, useful, params.tau);
+    let mut verdict = classify(active.len(), &links, useful, params.tau);
+    let resolution = RESOLUTION_SDS * params.min_delay_sd_s;
+    if graph.delay.mean_s < resolution {
+        // Hops faster than turn times can be told apart: the order of turns is noise.
+        let all = [
+            Topology::Star,
+            Topology::Ring,
+            Topology::Mesh,
+            Topology::Tree,
+            Topology::Line,
+        ];
+        verdict.discount(
+            &all,
+            (graph.delay.mean_s / resolution).clamp(0.0, 1.0),
+            params.tau,
+        );
+    }
+    if single_initiator(episodes).is_some() {
+        // Every manoeuvre took the same paths: a link that was never first cannot be seen,
+        // so a tree-like graph may be a mesh in disguise.
+        verdict.discount(
+            &[Topology::Star, Topology::Tree, Topology::Line],
+            SINGLE_INITIATOR_DISCOUNT,
+            params.tau,
+        );
+    }
     (graph, verdict)
 }
 

@@ -179,6 +179,25 @@ pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f
     }
 }
 
+impl Verdict {
+    /// Scales the scores of `templates` by `factor` and picks the verdict again against `tau`.
+    pub fn discount(&mut self, templates: &[Topology], factor: f64, tau: f64) {
+        for t in templates {
+            if let Some(s) = self.scores.get_mut(t) {
+                *s *= factor;
+            }
+        }
+        let (best, conf) = self
+            .scores
+            .iter()
+            .map(|(t, s)| (*t, *s))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or((Topology::Unknown, 0.0));
+        self.topology = if conf >= tau { best } else { Topology::Unknown };
+        self.confidence = conf;
+    }
+}
+
 /// Edits to one Hamiltonian cycle: drop the weakest links at nodes of degree above 2, then join
 /// what is left (paths, cycles) into one cycle.
 fn ring_cost(n: usize, links: &[Link]) -> f64 {

@@ -25,8 +25,9 @@
 //! 3. After two rounds, re-estimate μ and σ from the attributed lags (weighted median and
 //!    MAD, robust to the lags of wrong candidates), and repeat `em_iterations` times.
 //!
-//! A link's *usage* is the support it gathered (the summed weights, both directions) divided by
-//! the number of episodes in which both of its drones turned. A link is kept when its usage is
+//! A link's *usage* is the number of episodes in which it was the most likely carrier of a
+//! turn (either direction) divided by the number of episodes in which both of its drones
+//! turned. A link is kept when its usage is
 //! at least `edge_min_rate` and its support at least `edge_min_support`; it points from the
 //! drone that more often turned first. With one initiator and no timing jitter a mesh only ever
 //! shows one spanning tree: links that never carry a manoeuvre cannot be seen, and the report's
@@ -142,6 +143,9 @@ pub struct CommGraph {
     pub pair_episodes: HashMap<(usize, usize), usize>,
 }
 
+/// The delay window is fitted to this quantile of the attributed lags at each end: near the
+/// extremes, because a window too narrow pushes the longest true hops onto wrong parents.
+const WINDOW_QUANTILE: f64 = 0.03;
 /// Rounds of the mixture-weight updates inside each round of the delay estimate.
 const INNER_ITERATIONS: usize = 60;
 /// The "parent unseen" candidate in the parent distributions.
@@ -430,17 +434,18 @@ pub fn graph_from_episodes(
         }
         support = next;
         // The first round lets the parent distributions form around the initial delay; then the
-        // delay window follows the confidently attributed lags: for a uniform law the 10 % and
-        // 90 % quantiles sit a tenth of the width inside its ends.
+        // delay window follows the confidently attributed lags: for a uniform law the q and
+        // 1 − q quantiles sit q of the width inside its ends.
         if !fixed && round + 1 < params.em_iterations.max(1) {
             lags.retain(|&(_, w)| w >= 0.5);
             if lags.len() >= 3 {
-                let q10 = weighted_quantile(&mut lags, 0.1);
-                let q90 = weighted_quantile(&mut lags, 0.9);
-                let width = ((q90 - q10) / 0.8).max(0.0);
+                let q = WINDOW_QUANTILE;
+                let q10 = weighted_quantile(&mut lags, q);
+                let q90 = weighted_quantile(&mut lags, 1.0 - q);
+                let width = ((q90 - q10) / (1.0 - 2.0 * q)).max(0.0);
                 model = DelayModel {
-                    lo: (q10 - 0.1 * width).max(0.0),
-                    hi: q90 + 0.1 * width,
+                    lo: (q10 - q * width).max(0.0),
+                    hi: q90 + q * width,
                     blur: params.min_delay_sd_s,
                 };
             }
@@ -467,9 +472,32 @@ pub fn graph_from_episodes(
             }
         }
     }
+    // Which link carried each turn: the most likely parent when it beats "parent unseen".
+    // Counting these wins rather than summing weights lets the stronger explanation take the
+    // ambiguous episodes, so a cousin that fits now and then gathers no support, while the
+    // second parent of a ring or mesh drone, first in the episodes where the other one turned
+    // late, still does.
+    let mut wins: HashMap<(usize, usize), f64> = HashMap::new();
+    for (ep, post) in episodes.iter().zip(&posteriors) {
+        for (k, w) in post.iter().enumerate() {
+            let unseen = 1.0 - w.iter().sum::<f64>();
+            let Some((j, &p)) = w.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
+                continue;
+            };
+            if p <= unseen {
+                continue;
+            }
+            if let (Some(&a), Some(&b)) = (
+                index.get(ep.turns[j].drone.as_str()),
+                index.get(ep.turns[k].drone.as_str()),
+            ) {
+                *wins.entry(key(a, b)).or_default() += 1.0;
+            }
+        }
+    }
     let mut edges = Vec::new();
     let mut kept: HashMap<(usize, usize), ()> = HashMap::new();
-    let mut pairs: Vec<(&(usize, usize), &f64)> = pair_support.iter().collect();
+    let mut pairs: Vec<(&(usize, usize), &f64)> = wins.iter().collect();
     pairs.sort_by(|a, b| a.0.cmp(b.0));
     for (&(a, b), &s) in pairs {
         let n = pair_episodes.get(&(a, b)).copied().unwrap_or(0) as f64;

@@ -36,6 +36,8 @@ pub struct Report {
     pub segments: Vec<SegmentReport>,
     /// The per-hop delay the inference estimated.
     pub delay: DelayEstimate,
+    /// Caveats about what this flight can show (few manoeuvres, a single initiator, hidden turns).
+    pub notes: Vec<String>,
     /// Scores against the truth, when one was given.
     pub evaluation: Option<Evaluation>,
 }

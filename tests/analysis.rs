@@ -1,0 +1,400 @@
+//! The analysis end to end on simulated swarms with ground truth.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::AtomicBool;
+
+use swarmtopo_pipeline::evaluate::{Evaluation, evaluate};
+use swarmtopo_pipeline::{
+    AnalysisError, Params, Report, Topology, Track, TrackInput, TrackPoint, Tracks, analyze,
+};
+use swarmtopo_sim::{
+    DelaySpec, InitiatorSpec, SimConfig, SimRun, TopologyChange, TopologySpec, simulate,
+};
+
+/// A 200 s flight sampled at 10 Hz: short enough for a fast test, long enough for about 14
+/// manoeuvres.
+fn flight(topology: TopologySpec, drones: usize, seed: u64) -> SimConfig {
+    SimConfig {
+        topology,
+        drones,
+        seed,
+        duration_s: 200.0,
+        rate_hz: 10.0,
+        ..SimConfig::default()
+    }
+}
+
+fn tracks(run: &SimRun) -> &Tracks {
+    match &run.observed {
+        TrackInput::Labeled(t) => t,
+        TrackInput::Unlabeled(_) => panic!("labeled output expected"),
+    }
+}
+
+fn report(t: &Tracks) -> Report {
+    analyze(
+        t,
+        &Params::default(),
+        &mut |_, _| {},
+        &AtomicBool::new(false),
+    )
+    .expect("analysis")
+}
+
+fn check(cfg: &SimConfig) -> (Report, Evaluation) {
+    let run = simulate(cfg).unwrap();
+    let r = report(tracks(&run));
+    let ev = evaluate(&r.findings(), &run.truth, 0.0, cfg.duration_s);
+    (r, ev)
+}
+
+#[test]
+fn every_topology_gets_the_right_verdict_and_links() {
+    for spec in TopologySpec::GENERATED {
+        let cfg = flight(spec.clone(), 9, 1);
+        let (r, ev) = check(&cfg);
+        assert!(
+            ev.verdict_correct,
+            "{spec:?}: verdict {} ({:?})",
+            r.verdict.topology, r.verdict.scores
+        );
+        assert!(ev.edges.f1 >= 0.9, "{spec:?}: edge F1 {:.2}", ev.edges.f1);
+        assert!(
+            ev.turns.precision >= 0.95 && ev.turns.recall >= 0.9,
+            "{spec:?}: turns {:?}",
+            ev.turns
+        );
+        assert_eq!(
+            r.segments.len(),
+            1,
+            "{spec:?}: a steady flight is one segment"
+        );
+    }
+}
+
+#[test]
+fn the_papers_star_shows_its_role_pattern() {
+    let (r, ev) = check(&flight(TopologySpec::StarArms, 9, 2));
+    assert!(ev.verdict_correct);
+    assert_eq!(r.pattern.signature, [1, 4, 4]);
+    assert!(r.pattern.share >= 0.7, "share {}", r.pattern.share);
+    let central: Vec<&String> = r
+        .roles
+        .iter()
+        .filter(|(_, role)| *role == "central")
+        .map(|(d, _)| d)
+        .collect();
+    assert_eq!(central.len(), 1);
+    assert_eq!(
+        r.graph.metrics.most_critical.as_ref().map(|m| &m.0),
+        central.first().copied()
+    );
+}
+
+#[test]
+fn a_large_star_is_a_star() {
+    // 25 followers turning within ±0.3 s of each other: the follower–follower lags must not
+    // capture the delay estimate.
+    let (r, ev) = check(&flight(TopologySpec::Star, 26, 3));
+    assert_eq!(r.verdict.topology, Topology::Star, "{:?}", r.verdict.scores);
+    assert!(ev.edges.f1 >= 0.95, "F1 {}", ev.edges.f1);
+    assert!((r.delay.mean_s - 1.0).abs() < 0.15, "delay {:?}", r.delay);
+}
+
+#[test]
+fn occluded_turns_do_not_create_false_cycles() {
+    for (spec, seed) in [
+        (TopologySpec::Star, 4),
+        (TopologySpec::Ring, 5),
+        (TopologySpec::Line, 6),
+    ] {
+        let cfg = SimConfig {
+            occlusion: 0.3,
+            ..flight(spec.clone(), 9, seed)
+        };
+        let (r, ev) = check(&cfg);
+        assert!(
+            ev.verdict_correct,
+            "{spec:?}: {} {:?}",
+            r.verdict.topology, r.verdict.scores
+        );
+        assert!(
+            r.turns.iter().any(|t| t.hidden_between.is_some()),
+            "hidden turns are reported"
+        );
+    }
+}
+
+#[test]
+fn the_delay_is_learned_not_assumed() {
+    for d in [0.3, 2.0] {
+        let cfg = SimConfig {
+            delay: DelaySpec {
+                mean_s: d,
+                jitter_s: 0.3 * d,
+            },
+            duration_s: 300.0,
+            ..flight(TopologySpec::Tree, 9, 7)
+        };
+        let (r, ev) = check(&cfg);
+        assert!(
+            (r.delay.mean_s - d).abs() < 0.2 * d + 0.1,
+            "delay {d}: {:?}",
+            r.delay
+        );
+        assert!(ev.verdict_correct, "delay {d}: {}", r.verdict.topology);
+    }
+}
+
+#[test]
+fn a_single_initiator_is_reported_as_a_limit_of_what_can_be_seen() {
+    let cfg = SimConfig {
+        initiator: InitiatorSpec::Central,
+        delay: DelaySpec {
+            mean_s: 1.0,
+            jitter_s: 0.0,
+        },
+        ..flight(TopologySpec::Mesh, 9, 8)
+    };
+    let (r, _) = check(&cfg);
+    assert!(!r.notes.is_empty(), "a note says what cannot be seen");
+    if r.verdict.topology != Topology::Mesh {
+        assert!(
+            r.verdict.confidence <= 0.8,
+            "not confidently wrong: {:?}",
+            r.verdict
+        );
+    }
+}
+
+#[test]
+fn a_change_of_topology_is_found_and_steady_flights_are_not_split() {
+    let cfg = SimConfig {
+        duration_s: 400.0,
+        change: Some(TopologyChange {
+            at_s: 200.0,
+            to: TopologySpec::Mesh,
+        }),
+        ..flight(TopologySpec::Ring, 9, 9)
+    };
+    let (r, ev) = check(&cfg);
+    assert_eq!(r.segments.len(), 2, "{:?}", r.segments);
+    assert_eq!(
+        (r.segments[0].topology, r.segments[1].topology),
+        (Topology::Ring, Topology::Mesh)
+    );
+    assert!(
+        (r.segments[0].end_s - 200.0).abs() < 20.0,
+        "change found at {}",
+        r.segments[0].end_s
+    );
+    assert!(ev.segments.unwrap().agreement > 0.85);
+    for seed in 10..13 {
+        let (r, _) = check(&SimConfig {
+            duration_s: 400.0,
+            ..flight(TopologySpec::Mesh, 9, seed)
+        });
+        assert_eq!(r.segments.len(), 1, "seed {seed}: {:?}", r.segments);
+    }
+}
+
+/// Applies `f` to every point of a copy of the tracks.
+fn transformed(
+    t: &Tracks,
+    f: impl Fn(&TrackPoint) -> TrackPoint,
+    relabel: impl Fn(&str) -> String,
+) -> Tracks {
+    let mut tracks: Vec<Track> = t
+        .tracks
+        .iter()
+        .map(|tr| Track {
+            id: relabel(&tr.id),
+            points: tr.points.iter().map(&f).collect(),
+        })
+        .collect();
+    tracks.sort_by(|a, b| swarmtopo_pipeline::topology::cmp_labels(&a.id, &b.id));
+    Tracks { tracks }
+}
+
+fn undirected(r: &Report, map: &dyn Fn(&str) -> String) -> Vec<(String, String)> {
+    let mut v: Vec<(String, String)> = r
+        .graph
+        .edges
+        .iter()
+        .map(|e| swarmtopo_pipeline::Edge::new(map(&e.source), map(&e.target)).undirected())
+        .collect();
+    v.sort();
+    v
+}
+
+mod invariance {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 4, ..ProptestConfig::default() })]
+
+        #[test]
+        fn rotating_translating_relabeling_and_shifting_time_change_nothing(
+            angle in 0.0f64..std::f64::consts::TAU,
+            dx in -100.0f64..100.0,
+            dy in -100.0f64..100.0,
+            dt in -1000.0f64..1000.0,
+            offset in 1u32..50,
+            which in 0usize..6,
+        ) {
+            let run = simulate(&flight(TopologySpec::GENERATED[which].clone(), 9, 20)).unwrap();
+            let base = report(tracks(&run));
+            let (c, s) = (angle.cos(), angle.sin());
+            let relabel = |id: &str| format!("d{}", id.parse::<u32>().unwrap() + offset);
+            let moved = transformed(
+                tracks(&run),
+                |p| TrackPoint { t: p.t + dt, x: c * p.x - s * p.y + dx, y: s * p.x + c * p.y + dy, z: p.z },
+                relabel,
+            );
+            let r = report(&moved);
+            prop_assert_eq!(r.verdict.topology, base.verdict.topology);
+            prop_assert_eq!(undirected(&r, &|d: &str| d.to_string()), undirected(&base, &|d: &str| relabel(d)));
+        }
+    }
+}
+
+#[test]
+fn degenerate_input_gives_unknown_or_a_clear_error() {
+    let empty = Tracks { tracks: vec![] };
+    assert_eq!(
+        analyze(
+            &empty,
+            &Params::default(),
+            &mut |_, _| {},
+            &AtomicBool::new(false)
+        )
+        .unwrap_err(),
+        AnalysisError::NoDrones
+    );
+    // One drone, turning.
+    let run = simulate(&flight(TopologySpec::Ring, 9, 30)).unwrap();
+    let one = Tracks {
+        tracks: vec![tracks(&run).tracks[0].clone()],
+    };
+    let r = report(&one);
+    assert_eq!(r.verdict.topology, Topology::Unknown);
+    assert!(!r.turns.is_empty());
+    // Drones that never turn: straight lines, and hovering in place.
+    let straight = |k: usize, hover: bool| Track {
+        id: k.to_string(),
+        points: (0..2000)
+            .map(|i| {
+                let t = i as f64 * 0.1;
+                let x = if hover {
+                    0.002 * ((i * 7 + k) % 5) as f64
+                } else {
+                    0.5 * t
+                };
+                TrackPoint {
+                    t,
+                    x,
+                    y: k as f64,
+                    z: 1.0,
+                }
+            })
+            .collect(),
+    };
+    for hover in [false, true] {
+        let r = report(&Tracks {
+            tracks: (1..=6).map(|k| straight(k, hover)).collect(),
+        });
+        assert_eq!(r.verdict.topology, Topology::Unknown, "hover {hover}");
+        assert!(r.turns.is_empty(), "hover {hover}");
+        assert!(r.graph.edges.is_empty());
+    }
+    // Everybody turning at once: no order, no graph to read.
+    let cfg = SimConfig {
+        delay: DelaySpec {
+            mean_s: 0.001,
+            jitter_s: 0.0,
+        },
+        ..flight(TopologySpec::Ring, 9, 31)
+    };
+    let (r, _) = check(&cfg);
+    assert!(
+        r.verdict.topology == Topology::Unknown || r.verdict.confidence < 0.8,
+        "{:?}",
+        r.verdict
+    );
+}
+
+#[test]
+fn progress_is_reported_and_cancel_stops_between_stages() {
+    let run = simulate(&flight(TopologySpec::Line, 6, 40)).unwrap();
+    let mut seen: Vec<&'static str> = Vec::new();
+    analyze(
+        tracks(&run),
+        &Params::default(),
+        &mut |s, f| {
+            assert!((0.0..1.0).contains(&f));
+            seen.push(s.name());
+        },
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    assert_eq!(
+        seen,
+        [
+            "resample", "smooth", "turns", "episodes", "graph", "classify", "segments"
+        ]
+    );
+    let cancel = AtomicBool::new(false);
+    let err = analyze(
+        tracks(&run),
+        &Params::default(),
+        &mut |s, _| {
+            if s.name() == "turns" {
+                cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        },
+        &cancel,
+    )
+    .unwrap_err();
+    assert_eq!(err, AnalysisError::Cancelled("episodes"));
+}
+
+#[test]
+fn the_report_has_the_contracts_shape() {
+    let (r, _) = check(&flight(TopologySpec::Star, 9, 41));
+    let json: serde_json::Value = serde_json::from_str(&r.to_json()).unwrap();
+    assert_eq!(json["schema"], "swarmtopo.report/v1");
+    for key in [
+        "input",
+        "turns",
+        "graph",
+        "verdict",
+        "pattern",
+        "roles",
+        "segments",
+        "evaluation",
+    ] {
+        assert!(json.get(key).is_some(), "{key}");
+    }
+    assert_eq!(json["input"]["kind"], "tracks");
+    assert_eq!(json["input"]["drones"], 9);
+    let turn = &json["turns"][0];
+    for key in ["drone", "t", "x", "y", "z", "angle_deg"] {
+        assert!(turn.get(key).is_some(), "turn {key}");
+    }
+    let edge = &json["graph"]["edges"][0];
+    for key in ["source", "target", "weight", "support", "lag_s"] {
+        assert!(edge.get(key).is_some(), "edge {key}");
+    }
+    for key in ["density", "clustering", "degree"] {
+        assert!(json["graph"]["metrics"].get(key).is_some(), "metric {key}");
+    }
+    let scores: BTreeMap<String, f64> =
+        serde_json::from_value(json["verdict"]["scores"].clone()).unwrap();
+    assert_eq!(
+        scores.keys().cloned().collect::<Vec<_>>(),
+        ["line", "mesh", "ring", "star", "tree"]
+    );
+    assert!(json["pattern"]["signature"].is_array());
+    assert!(json["segments"][0]["start_s"].is_number());
+}
