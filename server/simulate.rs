@@ -21,7 +21,7 @@ pub struct SimulateArgs {
     /// pair per line, or a JSON list of pairs).
     #[arg(long, default_value = "ring")]
     pub topology: String,
-    /// Number of drones (3-100; with edges:FILE, the labels in the file).
+    /// Number of drones (3-200; with edges:FILE, the labels in the file).
     #[arg(long)]
     pub drones: Option<usize>,
     /// Seed of every random choice; the same seed gives the same files.

@@ -16,7 +16,10 @@ fn swarmtopo(args: &[&str]) -> Output {
 
 fn simulate_ok(dir: &Path, extra: &[&str]) -> (TrackInput, Truth) {
     let out = dir.to_str().unwrap();
-    let mut args = vec!["simulate", "--duration", "40", "--rate", "10", "--out", out];
+    let mut args = vec!["simulate", "--rate", "10", "--out", out];
+    if !extra.contains(&"--duration") {
+        args.extend(["--duration", "40"]);
+    }
     args.extend_from_slice(extra);
     let o = swarmtopo(&args);
     assert!(
@@ -207,7 +210,7 @@ fn bad_settings_fail_with_a_clear_message() {
     );
     let cases: &[(&[&str], &str)] = &[
         (&["--topology", "blob"], "unknown topology \"blob\""),
-        (&["--drones", "2"], "drones = 2: must be between 3 and 100"),
+        (&["--drones", "2"], "drones = 2: must be between 3 and 200"),
         (
             &["--topology", "tree", "--drones", "5"],
             "at least 6 drones",
@@ -283,4 +286,177 @@ fn help_documents_every_option() {
     ] {
         assert!(help.contains(flag), "--help lacks {flag}");
     }
+}
+
+#[test]
+fn analyze_prints_a_summary_and_the_json_report_with_an_evaluation() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sim");
+    simulate_ok(
+        &dir,
+        &[
+            "--topology",
+            "star-arms",
+            "--duration",
+            "150",
+            "--seed",
+            "3",
+        ],
+    );
+    let tracks = dir.join("tracks.csv");
+    let truth = dir.join("truth.json");
+    let o = swarmtopo(&[
+        "analyze",
+        tracks.to_str().unwrap(),
+        "--truth",
+        truth.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    for part in [
+        "verdict: star",
+        "links (",
+        "pattern: [1, 4, 4]",
+        "roles:",
+        "critical drones:",
+        "segments:",
+        "evaluation: verdict right",
+    ] {
+        assert!(text.contains(part), "summary lacks {part:?}:\n{text}");
+    }
+    let out = tmp.path().join("used.csv");
+    let o = swarmtopo(&[
+        "analyze",
+        tracks.to_str().unwrap(),
+        "--json",
+        "--truth",
+        truth.to_str().unwrap(),
+        "--tracks-out",
+        out.to_str().unwrap(),
+        "--param",
+        "tau=0.4",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["schema"], "swarmtopo.report/v1");
+    assert_eq!(report["verdict"]["topology"], "star");
+    assert_eq!(report["evaluation"]["verdict_correct"], true);
+    let TrackInput::Labeled(used) =
+        parse_tracks(&std::fs::read(&out).unwrap(), ParseLimits::default()).unwrap()
+    else {
+        panic!()
+    };
+    assert_eq!(used.tracks.len(), 9);
+}
+
+#[test]
+fn analyze_refuses_bad_input_naming_the_line_and_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = tmp.path().join("bad.csv");
+    std::fs::write(&bad, "t,id,x,y,z\n0,1,0,0,0\n0.1,1,0,zero,0\n").unwrap();
+    let o = swarmtopo(&["analyze", bad.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("line 3, field \"y\": \"zero\" is not a number"),
+        "{err}"
+    );
+    std::fs::write(&bad, "t,x,y,z\n0,0,0,0\n").unwrap();
+    let o = swarmtopo(&["analyze", bad.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no drone id"));
+    let ok = tmp.path().join("ok.csv");
+    std::fs::write(&ok, "t,id,x,y,z\n0,1,0,0,0\n1,1,1,0,0\n").unwrap();
+    let o = swarmtopo(&["analyze", ok.to_str().unwrap(), "--param", "nope=1"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown parameter \"nope\""));
+    let o = swarmtopo(&[
+        "analyze",
+        ok.to_str().unwrap(),
+        "--truth",
+        bad.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("truth.json line 1"));
+    let o = swarmtopo(&["analyze", tmp.path().join("missing.csv").to_str().unwrap()]);
+    assert!(!o.status.success());
+    let o = swarmtopo(&["analyze", ok.to_str().unwrap(), "--param", "list"]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("turn_min_deg = 60"));
+}
+
+#[test]
+fn smooth_writes_each_drones_points_in_time_order() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sim");
+    simulate_ok(&dir, &["--drones", "5", "--duration", "30"]);
+    let tracks = dir.join("tracks.csv");
+    let o = swarmtopo(&[
+        "smooth",
+        tracks.to_str().unwrap(),
+        "--w-ma",
+        "5",
+        "--w-cc",
+        "5",
+        "--mode",
+        "fill_boundary",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let TrackInput::Labeled(t) = parse_tracks(&o.stdout, ParseLimits::default()).unwrap() else {
+        panic!()
+    };
+    assert_eq!(t.tracks.len(), 5);
+    assert_eq!(t.point_count(), 5 * 300);
+    let text = String::from_utf8_lossy(&o.stdout);
+    let first_ids: Vec<&str> = text
+        .lines()
+        .skip(1)
+        .take(300)
+        .map(|l| l.split(',').nth(1).unwrap())
+        .collect();
+    assert!(
+        first_ids.iter().all(|id| *id == first_ids[0]),
+        "drone by drone"
+    );
+    let o = swarmtopo(&[
+        "smooth",
+        tracks.to_str().unwrap(),
+        "--w-ma",
+        "5",
+        "--w-cc",
+        "5",
+        "--mode",
+        "none",
+    ]);
+    let TrackInput::Labeled(t) = parse_tracks(&o.stdout, ParseLimits::default()).unwrap() else {
+        panic!()
+    };
+    assert_eq!(t.point_count(), 5 * (300 - 22));
+    let o = swarmtopo(&["smooth", tracks.to_str().unwrap(), "--kernel", "gauss"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown kernel"));
+    let o = swarmtopo(&[
+        "smooth",
+        tracks.to_str().unwrap(),
+        "--w-ma",
+        "200",
+        "--w-cc",
+        "200",
+        "--mode",
+        "none",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("CCMA needs at least"));
+}
+
+#[test]
+fn experiments_print_the_table() {
+    let o = swarmtopo(&["experiments", "--seeds", "1", "--duration", "60"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("| experiment | paper |"));
+    assert!(
+        text.contains("| star, 9 drones (5.1.1) | 70 % | 1 |"),
+        "{text}"
+    );
+    assert!(text.contains("over the rows with a target"));
 }

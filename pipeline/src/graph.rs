@@ -148,8 +148,6 @@ pub struct CommGraph {
 const WINDOW_QUANTILE: f64 = 0.03;
 /// Rounds of the mixture-weight updates inside each round of the delay estimate.
 const INNER_ITERATIONS: usize = 60;
-/// The "parent unseen" candidate in the parent distributions.
-const NULL: usize = usize::MAX;
 
 /// Looks up where a drone was at a time.
 pub struct Positions<'a> {
@@ -216,44 +214,55 @@ pub fn graph_from_episodes(
         .enumerate()
         .map(|(i, n)| (n.as_str(), i))
         .collect();
+    let n = nodes.len();
     let key = |a: usize, b: usize| (a.min(b), a.max(b));
+    // Dense (parent, child) tables; parent `n` is "parent unseen".
+    let cell = |p: usize, c: usize| p * n + c;
+    let null_row = n;
+    let ids: Vec<Vec<Option<usize>>> = episodes
+        .iter()
+        .map(|ep| {
+            ep.turns
+                .iter()
+                .map(|t| index.get(t.drone.as_str()).copied())
+                .collect()
+        })
+        .collect();
 
     // Episodes in which each pair turned together.
-    let mut pair_episodes: HashMap<(usize, usize), usize> = HashMap::new();
-    for ep in episodes {
-        let ids: Vec<usize> = ep
-            .turns
-            .iter()
-            .filter_map(|t| index.get(t.drone.as_str()).copied())
-            .collect();
-        for (x, &a) in ids.iter().enumerate() {
-            for &b in &ids[x + 1..] {
-                *pair_episodes.entry(key(a, b)).or_default() += 1;
+    let mut together = vec![0u32; n * n];
+    for ep_ids in &ids {
+        let present: Vec<usize> = ep_ids.iter().flatten().copied().collect();
+        for (x, &a) in present.iter().enumerate() {
+            for &b in &present[x + 1..] {
+                together[cell(a.min(b), a.max(b))] += 1;
             }
         }
     }
+    let pair_episodes: HashMap<(usize, usize), usize> = (0..n)
+        .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+        .filter(|&(a, b)| together[cell(a, b)] > 0)
+        .map(|(a, b)| ((a, b), together[cell(a, b)] as usize))
+        .collect();
 
-    // Spatial prior per (episode, child, candidate).
     let scale = spatial_length(episodes, &nodes, positions) * params.spatial_scale;
-    let spatial: Vec<Vec<Vec<f64>>> = episodes
+    let spatial = |e: usize, k: usize, j: usize| -> f64 {
+        if scale <= 0.0 {
+            return 1.0;
+        }
+        let (p, c) = (&episodes[e].turns[j], &episodes[e].turns[k]);
+        let pp = positions.at(&p.drone, p.t).unwrap_or([p.x, p.y, p.z]);
+        let cp = positions.at(&c.drone, p.t).unwrap_or([c.x, c.y, c.z]);
+        1.0 / (1.0 + (dist(pp, cp) / scale).powi(2))
+    };
+    // The widest uncertainty of a turn time in each episode bounds how far back to look.
+    let spread: Vec<f64> = episodes
         .iter()
         .map(|ep| {
-            (0..ep.turns.len())
-                .map(|k| {
-                    (0..k)
-                        .map(|j| {
-                            if scale <= 0.0 {
-                                return 1.0;
-                            }
-                            let p = &ep.turns[j];
-                            let c = &ep.turns[k];
-                            let pp = positions.at(&p.drone, p.t).unwrap_or([p.x, p.y, p.z]);
-                            let cp = positions.at(&c.drone, p.t).unwrap_or([c.x, c.y, c.z]);
-                            1.0 / (1.0 + (dist(pp, cp) / scale).powi(2))
-                        })
-                        .collect()
-                })
-                .collect()
+            ep.turns
+                .iter()
+                .map(|t| t.t_max() - t.t_min())
+                .fold(0.0, f64::max)
         })
         .collect();
 
@@ -277,162 +286,158 @@ pub fn graph_from_episodes(
             blur: params.min_delay_sd_s.max(0.15 * mu0),
         }
     };
-    let mut support: HashMap<(usize, usize), f64> = HashMap::new(); // directed (parent, child)
-    let mut posteriors: Vec<Vec<Vec<f64>>> = Vec::new();
-    // Each drone's parent distribution: weight per candidate parent (node index), learned.
-    let mut theta: HashMap<(usize, usize), f64> = HashMap::new();
+    let alpha = params.parent_smoothing.max(1e-6);
+    // Each drone's parent distribution: a weight per candidate parent, learned.
+    let mut theta = vec![1.0f64; (n + 1) * n];
+    let mut support = vec![0.0f64; (n + 1) * n];
+    // Per episode, per turn: (candidate index in the episode, posterior).
+    let mut posteriors: Vec<Vec<Vec<(usize, f64)>>> = Vec::new();
+    let mut null_posterior: Vec<Vec<f64>> = Vec::new();
     for round in 0..params.em_iterations.max(1) {
-        // Likelihood of every candidate parent of every turn under the current delay model.
         let null = model
             .density(model.hi + 3.0 * model.blur)
             .max(1e-3 * model.density(0.5 * (model.lo + model.hi)));
-        let likelihood: Vec<Vec<Vec<f64>>> = episodes
+        let reach = model.hi + 6.0 * model.blur;
+        // Candidate parents of every turn with their likelihood under the delay model: earlier
+        // turners of the episode whose lag the model allows.
+        let candidates: Vec<Vec<Vec<(usize, f64)>>> = episodes
             .iter()
-            .map(|ep| {
-                ep.turns
-                    .iter()
-                    .enumerate()
-                    .map(|(k, child)| {
-                        (0..k)
-                            .map(|j| {
-                                let parent = &ep.turns[j];
-                                let lo = child.t_min() - parent.t_max();
-                                let hi = child.t_max() - parent.t_min();
-                                if hi <= 0.0 {
-                                    return 0.0;
-                                }
-                                model.mean_density(lo.max(0.0), hi)
-                            })
-                            .collect()
+            .enumerate()
+            .map(|(e, ep)| {
+                (0..ep.turns.len())
+                    .map(|k| {
+                        let child = &ep.turns[k];
+                        let mut out = Vec::new();
+                        for j in (0..k).rev() {
+                            let parent = &ep.turns[j];
+                            if child.t - parent.t > reach + spread[e] {
+                                break;
+                            }
+                            let hi = child.t_max() - parent.t_min();
+                            if hi <= 0.0 {
+                                continue;
+                            }
+                            let d =
+                                model.mean_density((child.t_min() - parent.t_max()).max(0.0), hi);
+                            if d > 1e-9 * null {
+                                out.push((j, d));
+                            }
+                        }
+                        out
                     })
                     .collect()
             })
             .collect();
-        // Mixture weights by many cheap EM steps with the likelihoods fixed: where several
-        // candidates fit a turn equally well, only the episodes that tell them apart move the
-        // weights, so convergence is slow and needs the inner loop.
-        let ids: Vec<Vec<Option<usize>>> = episodes
-            .iter()
-            .map(|ep| {
-                ep.turns
-                    .iter()
-                    .map(|t| index.get(t.drone.as_str()).copied())
-                    .collect()
-            })
-            .collect();
-        let alpha = params.parent_smoothing.max(1e-6);
         // The spatial prior enters as pseudo-episodes shared among a drone's candidate parents
         // in proportion to their closeness: it decides where the timing cannot, and fades as
         // episodes that tell the candidates apart accumulate.
-        let mut closeness: HashMap<(usize, usize), (f64, f64)> = HashMap::new();
-        for (e, ep) in episodes.iter().enumerate() {
-            for k in 0..ep.turns.len() {
-                for j in 0..k {
-                    if let (Some(p), Some(c)) = (ids[e][j], ids[e][k]) {
-                        let x = closeness.entry((p, c)).or_default();
-                        x.0 += spatial[e][k][j];
-                        x.1 += 1.0;
+        let mut near_sum = vec![0.0f64; (n + 1) * n];
+        let mut near_count = vec![0.0f64; (n + 1) * n];
+        for (e, ep_c) in candidates.iter().enumerate() {
+            for (k, cs) in ep_c.iter().enumerate() {
+                let Some(c) = ids[e][k] else { continue };
+                for &(j, _) in cs {
+                    if let Some(p) = ids[e][j] {
+                        near_sum[cell(p, c)] += spatial(e, k, j);
+                        near_count[cell(p, c)] += 1.0;
                     }
+                }
+                near_sum[cell(null_row, c)] = 1.0;
+                near_count[cell(null_row, c)] = 1.0;
+            }
+        }
+        let near: Vec<f64> = near_sum
+            .iter()
+            .zip(&near_count)
+            .map(|(s, c)| if *c > 0.0 { s / c } else { 0.0 })
+            .collect();
+        // Per child: number of candidate parents (with "unseen") and their summed closeness.
+        let mut kinds = vec![0.0f64; n];
+        let mut near_total = vec![0.0f64; n];
+        for p in 0..=n {
+            for c in 0..n {
+                if near_count[cell(p, c)] > 0.0 {
+                    kinds[c] += 1.0;
+                    near_total[c] += near[cell(p, c)];
                 }
             }
         }
-        let closeness: HashMap<(usize, usize), f64> = closeness
-            .into_iter()
-            .map(|(key, (s, n))| (key, s / n.max(1.0)))
-            .collect();
+        // Mixture weights by many cheap EM steps with the likelihoods fixed: where several
+        // candidates fit a turn equally well, only the episodes that tell them apart move the
+        // weights, so convergence is slow and needs the inner loop.
+        let mut counts = vec![0.0f64; (n + 1) * n];
+        let mut totals = vec![0.0f64; n];
         for _ in 0..INNER_ITERATIONS {
-            let mut counts: HashMap<(usize, usize), f64> = HashMap::new();
-            let mut totals: HashMap<usize, f64> = HashMap::new();
-            for (e, ep_l) in likelihood.iter().enumerate() {
-                for (k, l) in ep_l.iter().enumerate().skip(1) {
+            counts.iter_mut().for_each(|x| *x = 0.0);
+            totals.iter_mut().for_each(|x| *x = 0.0);
+            for (e, ep_c) in candidates.iter().enumerate() {
+                for (k, cs) in ep_c.iter().enumerate().skip(1) {
                     let Some(c) = ids[e][k] else { continue };
-                    let weights: Vec<f64> = l
-                        .iter()
-                        .enumerate()
-                        .map(|(j, &x)| match ids[e][j] {
-                            Some(p) if x > 0.0 => x * theta.get(&(p, c)).copied().unwrap_or(1.0),
-                            _ => 0.0,
-                        })
-                        .collect();
-                    let z: f64 = weights.iter().sum::<f64>()
-                        + null * theta.get(&(NULL, c)).copied().unwrap_or(1.0);
-                    for (j, &w) in weights.iter().enumerate() {
-                        if w > 0.0 {
-                            if let Some(p) = ids[e][j] {
-                                *counts.entry((p, c)).or_default() += w / z;
-                            }
+                    let nw = null * theta[cell(null_row, c)];
+                    let z: f64 = nw
+                        + cs.iter()
+                            .filter_map(|&(j, d)| ids[e][j].map(|p| d * theta[cell(p, c)]))
+                            .sum::<f64>();
+                    for &(j, d) in cs {
+                        if let Some(p) = ids[e][j] {
+                            counts[cell(p, c)] += d * theta[cell(p, c)] / z;
                         }
                     }
-                    *counts.entry((NULL, c)).or_default() +=
-                        null * theta.get(&(NULL, c)).copied().unwrap_or(1.0) / z;
-                    *totals.entry(c).or_default() += 1.0;
+                    counts[cell(null_row, c)] += nw / z;
+                    totals[c] += 1.0;
                 }
             }
-            // Per child: number of candidates and their summed closeness (the null candidate
-            // counts with closeness 1).
-            let near = |p: usize, c: usize| {
-                if p == NULL {
-                    1.0
-                } else {
-                    closeness.get(&(p, c)).copied().unwrap_or(1.0)
-                }
-            };
-            let mut cands: HashMap<usize, (f64, f64)> = HashMap::new();
-            for &(p, c) in counts.keys() {
-                let x = cands.entry(c).or_default();
-                x.0 += 1.0;
-                x.1 += near(p, c);
-            }
-            theta = counts
-                .iter()
-                .map(|(&(p, c), &n)| {
-                    let total = totals.get(&c).copied().unwrap_or(1.0);
-                    let (k, sum_near) = cands.get(&c).copied().unwrap_or((1.0, 1.0));
-                    let pseudo = alpha * k * near(p, c) / sum_near.max(1e-9);
-                    ((p, c), (n + pseudo) / (total + alpha * k) * k)
-                })
-                .collect();
-        }
-        // Posteriors with the learned weights; support and lags from them.
-        let mut next: HashMap<(usize, usize), f64> = HashMap::new();
-        let mut lags: Vec<(f64, f64)> = Vec::new();
-        posteriors = Vec::with_capacity(episodes.len());
-        for (e, ep) in episodes.iter().enumerate() {
-            let mut ep_post = Vec::with_capacity(ep.turns.len());
-            for (k, child) in ep.turns.iter().enumerate() {
-                let c = ids[e][k];
-                let mut w: Vec<f64> = likelihood[e][k]
-                    .iter()
-                    .enumerate()
-                    .map(|(j, &x)| match (ids[e][j], c) {
-                        (Some(p), Some(c)) => x * theta.get(&(p, c)).copied().unwrap_or(1.0),
-                        _ => x,
-                    })
-                    .collect();
-                let nw = c.map_or(1.0, |c| theta.get(&(NULL, c)).copied().unwrap_or(1.0));
-                let z: f64 = w.iter().sum::<f64>() + null * nw;
-                if z > 0.0 {
-                    for x in &mut w {
-                        *x /= z;
-                    }
-                }
-                for (j, &p) in w.iter().enumerate() {
-                    if p <= 1e-9 {
+            let mut change = 0.0f64;
+            for p in 0..=n {
+                for c in 0..n {
+                    let i = cell(p, c);
+                    if near_count[i] == 0.0 {
                         continue;
                     }
+                    let pseudo = alpha * kinds[c] * near[i] / near_total[c].max(1e-9);
+                    let next = (counts[i] + pseudo) / (totals[c] + alpha * kinds[c]) * kinds[c];
+                    change = change.max((next - theta[i]).abs());
+                    theta[i] = next;
+                }
+            }
+            if change < 1e-6 {
+                break;
+            }
+        }
+        // Posteriors with the learned weights; support and lags from them.
+        support.iter_mut().for_each(|x| *x = 0.0);
+        let mut lags: Vec<(f64, f64)> = Vec::new();
+        posteriors = Vec::with_capacity(episodes.len());
+        null_posterior = Vec::with_capacity(episodes.len());
+        for (e, ep) in episodes.iter().enumerate() {
+            let mut ep_post = Vec::with_capacity(ep.turns.len());
+            let mut ep_null = Vec::with_capacity(ep.turns.len());
+            for (k, child) in ep.turns.iter().enumerate() {
+                let c = ids[e][k];
+                let weight = |j: usize, d: f64| match (ids[e][j], c) {
+                    (Some(p), Some(c)) => d * theta[cell(p, c)],
+                    _ => d,
+                };
+                let nw = null * c.map_or(1.0, |c| theta[cell(null_row, c)]);
+                let cs = &candidates[e][k];
+                let z: f64 = nw + cs.iter().map(|&(j, d)| weight(j, d)).sum::<f64>();
+                let post: Vec<(usize, f64)> =
+                    cs.iter().map(|&(j, d)| (j, weight(j, d) / z)).collect();
+                for &(j, p) in &post {
                     let parent = &ep.turns[j];
                     if let (Some(c), Some(pi)) = (c, ids[e][j]) {
-                        *next.entry((pi, c)).or_default() += p;
+                        support[cell(pi, c)] += p;
                     }
                     if parent.hidden_between.is_none() && child.hidden_between.is_none() {
                         lags.push((child.t - parent.t, p));
                     }
                 }
-                ep_post.push(w);
+                ep_null.push(if k == 0 { 1.0 } else { nw / z });
+                ep_post.push(post);
             }
             posteriors.push(ep_post);
+            null_posterior.push(ep_null);
         }
-        support = next;
         // The first round lets the parent distributions form around the initial delay; then the
         // delay window follows the confidently attributed lags: for a uniform law the q and
         // 1 − q quantiles sit q of the width inside its ends.
@@ -440,12 +445,12 @@ pub fn graph_from_episodes(
             lags.retain(|&(_, w)| w >= 0.5);
             if lags.len() >= 3 {
                 let q = WINDOW_QUANTILE;
-                let q10 = weighted_quantile(&mut lags, q);
-                let q90 = weighted_quantile(&mut lags, 1.0 - q);
-                let width = ((q90 - q10) / (1.0 - 2.0 * q)).max(0.0);
+                let low = weighted_quantile(&mut lags, q);
+                let high = weighted_quantile(&mut lags, 1.0 - q);
+                let width = ((high - low) / (1.0 - 2.0 * q)).max(0.0);
                 model = DelayModel {
-                    lo: (q10 - q * width).max(0.0),
-                    hi: q90 + q * width,
+                    lo: (low - q * width).max(0.0),
+                    hi: high + q * width,
                     blur: params.min_delay_sd_s,
                 };
             }
@@ -454,21 +459,10 @@ pub fn graph_from_episodes(
 
     // Links and their statistics.
     let mut pair_support: HashMap<(usize, usize), f64> = HashMap::new();
-    for (&(p, c), &s) in &support {
-        *pair_support.entry(key(p, c)).or_default() += s;
-    }
-    let mut lag_sum: HashMap<(usize, usize), (f64, f64)> = HashMap::new();
-    for (ep, post) in episodes.iter().zip(&posteriors) {
-        for (k, w) in post.iter().enumerate() {
-            for (j, &p) in w.iter().enumerate() {
-                if let (Some(&a), Some(&b)) = (
-                    index.get(ep.turns[j].drone.as_str()),
-                    index.get(ep.turns[k].drone.as_str()),
-                ) {
-                    let e = lag_sum.entry(key(a, b)).or_default();
-                    e.0 += p * (ep.turns[k].t - ep.turns[j].t);
-                    e.1 += p;
-                }
+    for p in 0..n {
+        for c in 0..n {
+            if support[cell(p, c)] > 0.0 {
+                *pair_support.entry(key(p, c)).or_default() += support[cell(p, c)];
             }
         }
     }
@@ -478,36 +472,45 @@ pub fn graph_from_episodes(
     // second parent of a ring or mesh drone, first in the episodes where the other one turned
     // late, still does.
     let mut wins: HashMap<(usize, usize), f64> = HashMap::new();
-    for (ep, post) in episodes.iter().zip(&posteriors) {
-        for (k, w) in post.iter().enumerate() {
-            let unseen = 1.0 - w.iter().sum::<f64>();
-            let Some((j, &p)) = w.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
+    let mut lag_sum: HashMap<(usize, usize), (f64, f64)> = HashMap::new();
+    let mut directed = vec![0.0f64; n * n];
+    for (e, ep_post) in posteriors.iter().enumerate() {
+        for (k, post) in ep_post.iter().enumerate() {
+            let Some(c) = ids[e][k] else { continue };
+            for &(j, p) in post {
+                if let Some(a) = ids[e][j] {
+                    let x = lag_sum.entry(key(a, c)).or_default();
+                    x.0 += p * (episodes[e].turns[k].t - episodes[e].turns[j].t);
+                    x.1 += p;
+                }
+            }
+            let Some(&(j, p)) = post.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else {
                 continue;
             };
-            if p <= unseen {
+            if p <= null_posterior[e][k] {
                 continue;
             }
-            if let (Some(&a), Some(&b)) = (
-                index.get(ep.turns[j].drone.as_str()),
-                index.get(ep.turns[k].drone.as_str()),
-            ) {
-                *wins.entry(key(a, b)).or_default() += 1.0;
+            if let Some(a) = ids[e][j] {
+                *wins.entry(key(a, c)).or_default() += 1.0;
+                directed[cell(a, c)] += 1.0;
             }
         }
     }
     let mut edges = Vec::new();
-    let mut kept: HashMap<(usize, usize), ()> = HashMap::new();
+    let mut kept = vec![false; n * n];
     let mut pairs: Vec<(&(usize, usize), &f64)> = wins.iter().collect();
     pairs.sort_by(|a, b| a.0.cmp(b.0));
     for (&(a, b), &s) in pairs {
-        let n = pair_episodes.get(&(a, b)).copied().unwrap_or(0) as f64;
-        let rate = if n > 0.0 { s / n } else { 0.0 };
+        let count = pair_episodes.get(&(a, b)).copied().unwrap_or(0) as f64;
+        let rate = if count > 0.0 { s / count } else { 0.0 };
         if rate < params.edge_min_rate || s < params.edge_min_support {
             continue;
         }
-        let ab = support.get(&(a, b)).copied().unwrap_or(0.0);
-        let ba = support.get(&(b, a)).copied().unwrap_or(0.0);
-        let (src, dst) = if ab >= ba { (a, b) } else { (b, a) };
+        let (src, dst) = if directed[cell(a, b)] >= directed[cell(b, a)] {
+            (a, b)
+        } else {
+            (b, a)
+        };
         let (ls, lw) = lag_sum.get(&(a, b)).copied().unwrap_or((0.0, 0.0));
         edges.push(GraphEdge {
             source: nodes[src].clone(),
@@ -516,33 +519,24 @@ pub fn graph_from_episodes(
             support: s.round() as usize,
             lag_s: if lw > 0.0 { ls / lw } else { 0.0 },
         });
-        kept.insert((a, b), ());
+        kept[cell(a, b)] = true;
+        kept[cell(b, a)] = true;
     }
 
     // Each turn's parent along the kept links.
-    let attributions = episodes
+    let attributions = posteriors
         .iter()
-        .zip(&posteriors)
-        .map(|(ep, post)| {
-            post.iter()
+        .enumerate()
+        .map(|(e, ep_post)| {
+            ep_post
+                .iter()
                 .enumerate()
-                .map(|(k, w)| {
-                    let ci = index.get(ep.turns[k].drone.as_str()).copied();
-                    let best = w
+                .map(|(k, post)| {
+                    let best = post
                         .iter()
-                        .enumerate()
-                        .filter(
-                            |(j, _)| match (ci, index.get(ep.turns[*j].drone.as_str())) {
-                                (Some(c), Some(&p)) => kept.contains_key(&key(p, c)),
-                                _ => false,
-                            },
-                        )
-                        .max_by(|a, b| a.1.total_cmp(b.1));
-                    Attribution {
-                        child: k,
-                        parent: best.map(|b| b.0),
-                        confidence: best.map_or(0.0, |b| *b.1),
-                    }
+                        .filter(|(j, _)| matches!((ids[e][*j], ids[e][k]), (Some(p), Some(c)) if kept[cell(p, c)]))
+                        .max_by(|a, b| a.1.total_cmp(&b.1));
+                    Attribution { child: k, parent: best.map(|b| b.0), confidence: best.map_or(0.0, |b| b.1) }
                 })
                 .collect()
         })

@@ -96,7 +96,7 @@ pub struct TopologyChange {
 /// formation; every field documents its unit.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
-    /// Number of drones (3–100; the truth of a user's edge list must name exactly this many).
+    /// Number of drones (3–200; the truth of a user's edge list must name exactly this many).
     pub drones: usize,
     /// The communication graph.
     pub topology: TopologySpec,
@@ -247,8 +247,8 @@ impl SimConfig {
         check(
             "drones",
             d,
-            (3..=100).contains(&self.drones),
-            "must be between 3 and 100",
+            (3..=200).contains(&self.drones),
+            "must be between 3 and 200",
         )?;
         check(
             "duration_s",

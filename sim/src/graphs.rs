@@ -333,9 +333,9 @@ pub fn user_graph(edges: &[Edge]) -> Result<(Vec<String>, Links), SimError> {
         drones: n,
         reason,
     };
-    if !(3..=100).contains(&n) {
+    if !(3..=200).contains(&n) {
         return Err(fail(
-            "an edge list must name between 3 and 100 drones".into(),
+            "an edge list must name between 3 and 200 drones".into(),
         ));
     }
     let mut labels: Vec<&str> = neighbours.keys().copied().collect();
