@@ -58,7 +58,7 @@ impl TurnEvent {
 /// Least half-width of the interval a dead-reckoned hidden turn is placed in, seconds.
 const DEAD_RECKONING_MIN_S: f64 = 0.4;
 /// Half-width of that interval as a fraction of the hidden gap (speeds vary).
-const DEAD_RECKONING_FRACTION: f64 = 0.25;
+const DEAD_RECKONING_FRACTION: f64 = 0.12;
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
