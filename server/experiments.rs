@@ -20,6 +20,9 @@ pub struct ExperimentsArgs {
     /// Seeds per row.
     #[arg(long, default_value_t = 6)]
     pub seeds: u64,
+    /// The first seed (rows run seeds first-seed, first-seed + 1, …).
+    #[arg(long, default_value_t = 1)]
+    pub first_seed: u64,
     /// Length of each simulated flight, seconds.
     #[arg(long, default_value_t = 300.0)]
     pub duration: f64,
@@ -225,7 +228,7 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
     params.apply(args.params.iter().map(String::as_str))?;
     let rows = rows(args.duration);
     let jobs: Vec<(usize, u64)> = (0..rows.len())
-        .flat_map(|r| (1..=args.seeds).map(move |s| (r, s)))
+        .flat_map(|r| (args.first_seed..args.first_seed + args.seeds).map(move |s| (r, s)))
         .collect();
     let results: Mutex<Vec<Vec<Outcome>>> = Mutex::new(vec![Vec::new(); rows.len()]);
     let next = Mutex::new(0usize);

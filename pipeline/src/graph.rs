@@ -146,6 +146,11 @@ pub struct CommGraph {
 /// The delay window is fitted to this quantile of the attributed lags at each end: near the
 /// extremes, because a window too narrow pushes the longest true hops onto wrong parents.
 const WINDOW_QUANTILE: f64 = 0.03;
+/// Lags from a drone's usual parent count towards the delay window up to this multiple of the
+/// window's current end (it may widen by half each round).
+const USUAL_PARENT_REACH: f64 = 1.5;
+/// A drone's usual parent is the one with at least this share of its parent distribution.
+const USUAL_PARENT_SHARE: f64 = 0.6;
 /// Rounds of the mixture-weight updates inside each round of the delay estimate.
 const INNER_ITERATIONS: usize = 60;
 
@@ -443,10 +448,51 @@ pub fn graph_from_episodes(
         // 1 − q quantiles sit q of the width inside its ends.
         if !fixed && round + 1 < params.em_iterations.max(1) {
             lags.retain(|&(_, w)| w >= 0.5);
+            // A window that is too narrow cannot widen from its own attributions (the long
+            // hops it leaves out are given to wrong parents), so the lags from each drone's
+            // usual parent count too, in every episode where both turned in view.
+            // Only drones that mostly hear from one parent have a usual parent: a mesh drone
+            // hears from several, and the lag from any one of them may span other paths.
+            let mut usual_lags: Vec<(f64, f64)> = Vec::new();
+            let mut usual: Vec<Option<usize>> = vec![None; n];
+            for (c, slot) in usual.iter_mut().enumerate() {
+                let total: f64 = (0..n)
+                    .filter(|&p| near_count[cell(p, c)] > 0.0)
+                    .map(|p| theta[cell(p, c)])
+                    .sum();
+                *slot = (0..n)
+                    .filter(|&p| p != c && near_count[cell(p, c)] > 0.0)
+                    .max_by(|&a, &b| theta[cell(a, c)].total_cmp(&theta[cell(b, c)]))
+                    .filter(|&p| theta[cell(p, c)] >= USUAL_PARENT_SHARE * total);
+            }
+            for (e, ep) in episodes.iter().enumerate() {
+                let at: HashMap<usize, &crate::turns::TurnEvent> = ids[e]
+                    .iter()
+                    .zip(&ep.turns)
+                    .filter_map(|(id, t)| id.map(|i| (i, t)))
+                    .collect();
+                for (c, child) in &at {
+                    let Some(parent) = usual[*c].and_then(|p| at.get(&p)) else {
+                        continue;
+                    };
+                    if child.hidden_between.is_some() || parent.hidden_between.is_some() {
+                        continue;
+                    }
+                    let lag = child.t - parent.t;
+                    if lag > 0.0 && lag <= USUAL_PARENT_REACH * model.hi {
+                        usual_lags.push((lag, 1.0));
+                    }
+                }
+            }
             if lags.len() >= 3 {
                 let q = WINDOW_QUANTILE;
                 let low = weighted_quantile(&mut lags, q);
-                let high = weighted_quantile(&mut lags, 1.0 - q);
+                let mut high = weighted_quantile(&mut lags, 1.0 - q);
+                if usual_lags.len() >= 3 {
+                    // They only ever widen the window's long end: a short lag from a usual
+                    // parent can be a message that came another way.
+                    high = high.max(weighted_quantile(&mut usual_lags, 1.0 - q));
+                }
                 let width = ((high - low) / (1.0 - 2.0 * q)).max(0.0);
                 model = DelayModel {
                     lo: (low - q * width).max(0.0),
