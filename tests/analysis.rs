@@ -398,3 +398,64 @@ fn the_report_has_the_contracts_shape() {
     assert!(json["pattern"]["signature"].is_array());
     assert!(json["segments"][0]["start_s"].is_number());
 }
+
+#[test]
+fn with_few_manoeuvres_heading_correlation_adds_the_links() {
+    // One manoeuvre down a chain of six: a single cascade is too little support for any link.
+    let cfg = SimConfig {
+        duration_s: 18.0,
+        interval_min_s: 10.0,
+        interval_max_s: 10.0,
+        delay: DelaySpec {
+            mean_s: 1.0,
+            jitter_s: 0.2,
+        },
+        ..flight(TopologySpec::Line, 6, 50)
+    };
+    let run = simulate(&cfg).unwrap();
+    let episodes = run
+        .truth
+        .turns
+        .iter()
+        .filter_map(|t| t.episode)
+        .max()
+        .unwrap()
+        + 1;
+    assert_eq!(episodes, 1);
+    let r = report(tracks(&run));
+    assert!(
+        r.notes.iter().any(|n| n.contains("heading correlation")),
+        "{:?}",
+        r.notes
+    );
+    assert!(
+        !r.graph.edges.is_empty() && r.graph.edges.iter().all(|e| e.support == 0),
+        "links from the correlation: {:?}",
+        r.graph.edges
+    );
+    let ev = evaluate(&r.findings(), &run.truth, 0.0, cfg.duration_s);
+    assert!(ev.edges.recall >= 0.6, "links {:?}", ev.edges);
+    // Leaders come first along the chain, as the truth's parents.
+    let parents: BTreeMap<&str, &str> = run
+        .truth
+        .turns
+        .iter()
+        .filter_map(|t| Some((t.drone.as_str(), t.parent.as_deref()?)))
+        .collect();
+    let right = r
+        .graph
+        .edges
+        .iter()
+        .filter(|e| parents.get(e.target.as_str()) == Some(&e.source.as_str()))
+        .count();
+    assert!(
+        right * 10 >= r.graph.edges.len() * 6,
+        "{right} of {} point the truth's way",
+        r.graph.edges.len()
+    );
+    assert_eq!(
+        r.verdict.topology,
+        Topology::Unknown,
+        "one manoeuvre is not enough for a verdict"
+    );
+}

@@ -124,6 +124,14 @@ pub fn analyze(
     step(Stage::Graph)?;
     let positions = Positions::new(&smoothed);
     let (graph, verdict) = infer(&episodes, &drones, &positions, params);
+    let (graph, verdict) =
+        if useful_episodes(&episodes) < FEW_EPISODES && drones.len() <= CORRELATION_MAX_DRONES {
+            let graph = with_correlation(graph, &smoothed);
+            let verdict = verdict_of(&graph, &episodes, params);
+            (graph, verdict)
+        } else {
+            (graph, verdict)
+        };
     step(Stage::Classify)?;
     let undirected: Vec<(String, String)> = graph
         .edges
@@ -162,6 +170,55 @@ pub fn analyze(
     })
 }
 
+/// Below this many manoeuvres with several turns, lagged heading correlation adds evidence.
+const FEW_EPISODES: usize = 3;
+/// … for swarms up to this size (it costs a pass per pair of drones and lag).
+const CORRELATION_MAX_DRONES: usize = 50;
+/// Longest lag the correlation looks at, seconds.
+const CORRELATION_MAX_LAG_S: f64 = 3.0;
+/// Usage weight given to a link seen only in the heading correlation.
+const CORRELATION_WEIGHT: f64 = 0.5;
+
+fn useful_episodes(episodes: &[Episode]) -> usize {
+    episodes.iter().filter(|e| e.turns.len() >= 2).count()
+}
+
+/// Adds, for every drone, the link from its correlation leader: among the drones it follows by
+/// a lag the per-hop delay allows, the one whose headings agree best. (A leader two hops up
+/// correlates as well, at twice the lag; a drone turning at about the same time, at a lag too
+/// short for one hop.)
+fn with_correlation(mut graph: CommGraph, tracks: &[Resampled]) -> CommGraph {
+    let leads = crate::correlation::leadership_from_tracks(tracks, CORRELATION_MAX_LAG_S);
+    let step = crate::correlation::STEP_S;
+    let (lo, hi) = (graph.delay.min_s - step, graph.delay.max_s + step);
+    let mut followers: Vec<&str> = leads.iter().map(|l| l.follower.as_str()).collect();
+    followers.sort_unstable();
+    followers.dedup();
+    for f in followers {
+        let Some(l) = leads
+            .iter()
+            .filter(|l| l.follower == f && l.lag_s >= lo && l.lag_s <= hi)
+            .max_by(|a, b| a.gain.total_cmp(&b.gain))
+        else {
+            continue;
+        };
+        let known = graph.edges.iter().any(|e| {
+            (e.source == l.leader && e.target == l.follower)
+                || (e.source == l.follower && e.target == l.leader)
+        });
+        if !known {
+            graph.edges.push(crate::graph::GraphEdge {
+                source: l.leader.clone(),
+                target: l.follower.clone(),
+                weight: CORRELATION_WEIGHT,
+                support: 0,
+                lag_s: l.lag_s,
+            });
+        }
+    }
+    graph
+}
+
 /// A per-hop delay below this many turn-time spreads (`min_delay_sd_s`) cannot be resolved.
 const RESOLUTION_SDS: f64 = 1.5;
 /// Share of episodes with one initiator above which the flight counts as single-initiator.
@@ -198,9 +255,11 @@ fn notes_on(
             RESOLUTION_SDS * params.min_delay_sd_s
         ));
     }
-    let useful = episodes.iter().filter(|e| e.turns.len() >= 2).count();
-    if useful < 3 {
-        notes.push(format!("only {useful} manoeuvres with more than one drone turning: too few to be sure of the graph"));
+    let useful = useful_episodes(episodes);
+    if useful < FEW_EPISODES {
+        notes.push(format!(
+            "only {useful} manoeuvres with more than one drone turning: too few to be sure of the graph; links from lagged heading correlation were added"
+        ));
     }
     if let Some(who) = single_initiator(episodes) {
         notes.push(format!(
@@ -225,6 +284,13 @@ pub fn infer(
     params: &Params,
 ) -> (CommGraph, Verdict) {
     let graph = graph_from_episodes(episodes, drones, positions, params);
+    let verdict = verdict_of(&graph, episodes, params);
+    (graph, verdict)
+}
+
+/// Classifies a graph over the drones that took part in the episodes, with the caveats of
+/// [`notes_on`] applied to the confidence.
+fn verdict_of(graph: &CommGraph, episodes: &[Episode], params: &Params) -> Verdict {
     let mut active: Vec<&str> = episodes
         .iter()
         .filter(|e| e.turns.len() >= 2)
@@ -271,7 +337,7 @@ pub fn infer(
             params.tau,
         );
     }
-    (graph, verdict)
+    verdict
 }
 
 /// The waves of each episode (hops from the initiator along the attributed parents), the most

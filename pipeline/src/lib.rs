@@ -10,7 +10,8 @@
 //! - [`smooth`]: CCMA, the curvature-corrected moving average.
 //! - [`turns`]: major turns from the heading change over a time window.
 //! - [`episodes`]: turns grouped into manoeuvres (cascades).
-//! - [`graph`]: the communication graph from the cascades, with the per-hop delay.
+//! - [`graph`]: the communication graph from the cascades, with the per-hop delay;
+//!   [`correlation`]: lagged heading correlation, evidence where turns are few.
 //! - [`metrics`]: degrees, density, clustering, betweenness, critical drones.
 //! - [`classify`]: template scores and the verdict.
 //! - [`segments`]: changes of topology over time.
@@ -24,6 +25,7 @@
 
 pub mod analysis;
 pub mod classify;
+pub mod correlation;
 pub mod episodes;
 pub mod evaluate;
 pub mod graph;
