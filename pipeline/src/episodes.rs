@@ -78,31 +78,40 @@ pub fn episodes_from_turns(turns: &[TurnEvent]) -> Vec<Episode> {
 
 /// Splits a run of turns wherever a drone repeats, at the longest gap between the two turns.
 fn split_repeats(group: Vec<TurnEvent>) -> Vec<Vec<TurnEvent>> {
-    let mut out = Vec::new();
-    let mut rest = group;
-    'outer: loop {
+    // Cut points as indices first (each scan goes from the last cut to the first repeat),
+    // then the groups, so the work stays linear in the turns.
+    let mut cuts = Vec::new();
+    let mut start = 0;
+    'outer: while start < group.len() {
         let mut seen: HashSet<&str> = HashSet::new();
-        for k in 0..rest.len() {
-            if !seen.insert(rest[k].drone.as_str()) {
-                let first = rest[..k]
-                    .iter()
-                    .rposition(|t| t.drone == rest[k].drone)
-                    .unwrap_or(0);
+        for k in start..group.len() {
+            if !seen.insert(group[k].drone.as_str()) {
+                let first = (start..k)
+                    .rev()
+                    .find(|&i| group[i].drone == group[k].drone)
+                    .unwrap_or(start);
                 // Split after index s, the start of the longest gap in first..k.
                 let s = (first..k)
                     .max_by(|&a, &b| {
-                        (rest[a + 1].t - rest[a].t).total_cmp(&(rest[b + 1].t - rest[b].t))
+                        (group[a + 1].t - group[a].t).total_cmp(&(group[b + 1].t - group[b].t))
                     })
                     .unwrap_or(first);
-                let tail = rest.split_off(s + 1);
-                out.push(rest);
-                rest = tail;
+                cuts.push(s + 1);
+                start = s + 1;
                 continue 'outer;
             }
         }
-        out.push(rest);
-        return out;
+        break;
     }
+    let mut out = Vec::with_capacity(cuts.len() + 1);
+    let mut rest = group.into_iter();
+    let mut at = 0;
+    for cut in cuts {
+        out.push(rest.by_ref().take(cut - at).collect());
+        at = cut;
+    }
+    out.push(rest.collect());
+    out
 }
 
 #[cfg(test)]

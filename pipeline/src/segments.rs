@@ -108,6 +108,7 @@ fn bernoulli(u: f64, n: f64) -> f64 {
 }
 
 /// The split index in `range` with the largest likelihood ratio, if it beats the threshold.
+/// Prefix sums keep it linear in episodes × links.
 fn best_split(
     usage: &Usage,
     range: std::ops::Range<usize>,
@@ -118,23 +119,34 @@ fn best_split(
         return None;
     }
     let pairs = usage.used.first().map_or(0, Vec::len);
-    let mut best: Option<(f64, usize)> = None;
-    for k in range.start + min..=range.end - min {
-        let mut llr = 0.0;
-        for p in 0..pairs {
-            let side = |r: std::ops::Range<usize>| {
-                r.fold((0.0, 0.0), |(u, n), e| {
+    // prefix[e - start][p] = (used, present) summed over episodes start..e.
+    let mut prefix: Vec<Vec<(f64, f64)>> = vec![vec![(0.0, 0.0); pairs]];
+    for e in range.clone() {
+        let last = prefix.last().cloned().unwrap_or_default();
+        prefix.push(
+            (0..pairs)
+                .map(|p| {
+                    let (u, n) = last[p];
                     if usage.present[e][p] {
                         (u + usage.used[e][p].min(1.0), n + 1.0)
                     } else {
                         (u, n)
                     }
                 })
-            };
-            let (u1, n1) = side(range.start..k);
-            let (u2, n2) = side(k..range.end);
-            llr += bernoulli(u1, n1) + bernoulli(u2, n2) - bernoulli(u1 + u2, n1 + n2);
-        }
+                .collect(),
+        );
+    }
+    let total = &prefix[range.len()];
+    let mut best: Option<(f64, usize)> = None;
+    for k in range.start + min..=range.end - min {
+        let left = &prefix[k - range.start];
+        let llr: f64 = (0..pairs)
+            .map(|p| {
+                let (u1, n1) = left[p];
+                let (u2, n2) = (total[p].0 - u1, total[p].1 - n1);
+                bernoulli(u1, n1) + bernoulli(u2, n2) - bernoulli(u1 + u2, n1 + n2)
+            })
+            .sum();
         if best.is_none_or(|b| llr > b.0) {
             best = Some((llr, k));
         }
