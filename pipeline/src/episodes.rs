@@ -76,32 +76,30 @@ pub fn episodes_from_turns(turns: &[TurnEvent]) -> Vec<Episode> {
     out
 }
 
+/// Where the run from `start` must be cut: after the longest gap between the first repeated
+/// drone's two turns. `None` when no drone repeats.
+fn first_cut(group: &[TurnEvent], start: usize) -> Option<usize> {
+    let mut seen: HashSet<&str> = HashSet::new();
+    let k = (start..group.len()).find(|&k| !seen.insert(group[k].drone.as_str()))?;
+    let first = (start..k)
+        .rev()
+        .find(|&i| group[i].drone == group[k].drone)
+        .unwrap_or(start);
+    let s = (first..k)
+        .max_by(|&a, &b| (group[a + 1].t - group[a].t).total_cmp(&(group[b + 1].t - group[b].t)))
+        .unwrap_or(first);
+    Some(s + 1)
+}
+
 /// Splits a run of turns wherever a drone repeats, at the longest gap between the two turns.
 fn split_repeats(group: Vec<TurnEvent>) -> Vec<Vec<TurnEvent>> {
     // Cut points as indices first (each scan goes from the last cut to the first repeat),
     // then the groups, so the work stays linear in the turns.
     let mut cuts = Vec::new();
     let mut start = 0;
-    'outer: while start < group.len() {
-        let mut seen: HashSet<&str> = HashSet::new();
-        for k in start..group.len() {
-            if !seen.insert(group[k].drone.as_str()) {
-                let first = (start..k)
-                    .rev()
-                    .find(|&i| group[i].drone == group[k].drone)
-                    .unwrap_or(start);
-                // Split after index s, the start of the longest gap in first..k.
-                let s = (first..k)
-                    .max_by(|&a, &b| {
-                        (group[a + 1].t - group[a].t).total_cmp(&(group[b + 1].t - group[b].t))
-                    })
-                    .unwrap_or(first);
-                cuts.push(s + 1);
-                start = s + 1;
-                continue 'outer;
-            }
-        }
-        break;
+    while let Some(cut) = first_cut(&group, start) {
+        cuts.push(cut);
+        start = cut;
     }
     let mut out = Vec::with_capacity(cuts.len() + 1);
     let mut rest = group.into_iter();
