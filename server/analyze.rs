@@ -174,6 +174,9 @@ pub fn summary(r: &Report) -> String {
             seg.start_s, seg.end_s, seg.topology, seg.confidence
         );
     }
+    for note in &r.notes {
+        let _ = writeln!(s, "note: {note}");
+    }
     if let Some(ev) = &r.evaluation {
         let _ = writeln!(
             s,
