@@ -247,13 +247,7 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         TrackInput::Labeled(t) => t.point_count(),
         TrackInput::Unlabeled(d) => d.points.len(),
     };
-    let episodes = run
-        .truth
-        .turns
-        .iter()
-        .filter_map(|t| t.episode)
-        .max()
-        .map_or(0, |e| e + 1);
+    let episodes = run.truth.episode_count();
     println!(
         "simulated {} drones over {} s: {} rows, {} ({} links), {} turns in {} manoeuvres",
         run.truth.drones.len(),

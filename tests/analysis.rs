@@ -413,14 +413,7 @@ fn with_few_manoeuvres_heading_correlation_adds_the_links() {
         ..flight(TopologySpec::Line, 6, 50)
     };
     let run = simulate(&cfg).unwrap();
-    let episodes = run
-        .truth
-        .turns
-        .iter()
-        .filter_map(|t| t.episode)
-        .max()
-        .unwrap()
-        + 1;
+    let episodes = run.truth.episode_count();
     assert_eq!(episodes, 1);
     let r = report(tracks(&run));
     assert!(

@@ -5,7 +5,7 @@ use std::process::{Command, Output};
 
 use swarmtopo_pipeline::topology::{Adjacency, classify_exact};
 use swarmtopo_pipeline::tracks::{ParseLimits, parse_tracks};
-use swarmtopo_pipeline::{TrackInput, Truth};
+use swarmtopo_pipeline::{TrackInput, Tracks, Truth};
 
 fn swarmtopo(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
@@ -384,12 +384,8 @@ fn analyze_refuses_bad_input_naming_the_line_and_field() {
     assert!(String::from_utf8_lossy(&o.stdout).contains("turn_min_deg = 60"));
 }
 
-#[test]
-fn smooth_writes_each_drones_points_in_time_order() {
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("sim");
-    simulate_ok(&dir, &["--drones", "5", "--duration", "30"]);
-    let tracks = dir.join("tracks.csv");
+/// `swarmtopo smooth TRACKS --w-ma 5 --w-cc 5 --mode MODE`: its output, and parsed.
+fn smooth5(tracks: &Path, mode: &str) -> (String, Tracks) {
     let o = swarmtopo(&[
         "smooth",
         tracks.to_str().unwrap(),
@@ -398,15 +394,24 @@ fn smooth_writes_each_drones_points_in_time_order() {
         "--w-cc",
         "5",
         "--mode",
-        "fill_boundary",
+        mode,
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let TrackInput::Labeled(t) = parse_tracks(&o.stdout, ParseLimits::default()).unwrap() else {
-        panic!()
-    };
+    match parse_tracks(&o.stdout, ParseLimits::default()).unwrap() {
+        TrackInput::Labeled(t) => (String::from_utf8_lossy(&o.stdout).into_owned(), t),
+        TrackInput::Unlabeled(_) => panic!("smooth writes ids"),
+    }
+}
+
+#[test]
+fn smooth_writes_each_drones_points_in_time_order() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sim");
+    simulate_ok(&dir, &["--drones", "5", "--duration", "30"]);
+    let tracks = dir.join("tracks.csv");
+    let (text, t) = smooth5(&tracks, "fill_boundary");
     assert_eq!(t.tracks.len(), 5);
     assert_eq!(t.point_count(), 5 * 300);
-    let text = String::from_utf8_lossy(&o.stdout);
     let first_ids: Vec<&str> = text
         .lines()
         .skip(1)
@@ -417,35 +422,24 @@ fn smooth_writes_each_drones_points_in_time_order() {
         first_ids.iter().all(|id| *id == first_ids[0]),
         "drone by drone"
     );
-    let o = swarmtopo(&[
-        "smooth",
-        tracks.to_str().unwrap(),
-        "--w-ma",
-        "5",
-        "--w-cc",
-        "5",
-        "--mode",
-        "none",
-    ]);
-    let TrackInput::Labeled(t) = parse_tracks(&o.stdout, ParseLimits::default()).unwrap() else {
-        panic!()
-    };
+    let (_, t) = smooth5(&tracks, "none");
     assert_eq!(t.point_count(), 5 * (300 - 22));
-    let o = swarmtopo(&["smooth", tracks.to_str().unwrap(), "--kernel", "gauss"]);
-    assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown kernel"));
-    let o = swarmtopo(&[
-        "smooth",
-        tracks.to_str().unwrap(),
-        "--w-ma",
-        "200",
-        "--w-cc",
-        "200",
-        "--mode",
-        "none",
-    ]);
-    assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("CCMA needs at least"));
+    for (args, message) in [
+        (&["--kernel", "gauss"][..], "unknown kernel"),
+        (
+            &["--w-ma", "200", "--w-cc", "200", "--mode", "none"][..],
+            "CCMA needs at least",
+        ),
+    ] {
+        let mut all = vec!["smooth", tracks.to_str().unwrap()];
+        all.extend_from_slice(args);
+        let o = swarmtopo(&all);
+        assert!(!o.status.success());
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains(message),
+            "{args:?}"
+        );
+    }
 }
 
 #[test]

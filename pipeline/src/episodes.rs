@@ -117,15 +117,7 @@ mod tests {
     use super::*;
 
     fn turn(drone: &str, t: f64) -> TurnEvent {
-        TurnEvent {
-            drone: drone.into(),
-            t,
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            angle_deg: 90.0,
-            hidden_between: None,
-        }
+        TurnEvent::seen(drone, t)
     }
 
     fn shape(eps: &[Episode]) -> Vec<Vec<&str>> {

@@ -671,15 +671,18 @@ mod tests {
     use crate::turns::TurnEvent;
 
     fn turn(drone: &str, t: f64) -> TurnEvent {
-        TurnEvent {
-            drone: drone.into(),
-            t,
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            angle_deg: 90.0,
-            hidden_between: None,
-        }
+        TurnEvent::seen(drone, t)
+    }
+
+    /// The graph of `episodes` over `drones`, without positions (no spatial prior).
+    fn infer(episodes: &[Episode], drones: &[&str]) -> CommGraph {
+        let tracks: Vec<Resampled> = vec![];
+        graph_from_episodes(
+            episodes,
+            &labels(drones),
+            &Positions::new(&tracks),
+            &Params::default(),
+        )
     }
 
     fn labels(n: &[&str]) -> Vec<String> {
@@ -712,15 +715,9 @@ mod tests {
             turns.sort_by(|a, b| a.t.total_cmp(&b.t));
             episodes.push(Episode { turns });
         }
-        let mut all = followers.clone();
-        all.push("h".into());
-        let tracks: Vec<Resampled> = vec![];
-        let g = graph_from_episodes(
-            &episodes,
-            &all,
-            &Positions::new(&tracks),
-            &Params::default(),
-        );
+        let mut all: Vec<&str> = followers.iter().map(String::as_str).collect();
+        all.push("h");
+        let g = infer(&episodes, &all);
         assert!((g.delay.mean_s - 1.0).abs() < 0.15, "delay {:?}", g.delay);
         assert!(
             g.delay.min_s > 0.5 && g.delay.max_s < 1.5,
@@ -744,13 +741,7 @@ mod tests {
                     .collect(),
             });
         }
-        let tracks: Vec<Resampled> = vec![];
-        let g = graph_from_episodes(
-            &episodes,
-            &labels(&["a", "b", "c", "d"]),
-            &Positions::new(&tracks),
-            &Params::default(),
-        );
+        let g = infer(&episodes, &["a", "b", "c", "d"]);
         assert_eq!(
             undirected(&g),
             [
@@ -783,13 +774,7 @@ mod tests {
                 turns: vec![turn("a", t0), b, turn("c", t0 + 2.0), turn("d", t0 + 2.1)],
             });
         }
-        let tracks: Vec<Resampled> = vec![];
-        let g = graph_from_episodes(
-            &episodes,
-            &labels(&["a", "b", "c", "d"]),
-            &Positions::new(&tracks),
-            &Params::default(),
-        );
+        let g = infer(&episodes, &["a", "b", "c", "d"]);
         assert_eq!(
             undirected(&g),
             [
@@ -816,13 +801,7 @@ mod tests {
             turns.sort_by(|a, b| a.t.total_cmp(&b.t));
             episodes.push(Episode { turns });
         }
-        let tracks: Vec<Resampled> = vec![];
-        let g = graph_from_episodes(
-            &episodes,
-            &labels(&["r", "a", "b", "x"]),
-            &Positions::new(&tracks),
-            &Params::default(),
-        );
+        let g = infer(&episodes, &["r", "a", "b", "x"]);
         assert_eq!(
             undirected(&g),
             [

@@ -166,6 +166,15 @@ impl Truth {
         format!("{{\n{}\n}}\n", keys.join(",\n"))
     }
 
+    /// Number of manoeuvres, from the turns' `episode` numbers (0 when they carry none).
+    pub fn episode_count(&self) -> usize {
+        self.turns
+            .iter()
+            .filter_map(|t| t.episode)
+            .max()
+            .map_or(0, |e| e as usize + 1)
+    }
+
     /// The drone labels, from `drones` or else from the edges and turns, in label order.
     pub fn drone_labels(&self) -> Vec<String> {
         let mut labels: Vec<String> = if self.drones.is_empty() {

@@ -44,6 +44,20 @@ pub struct TurnEvent {
 }
 
 impl TurnEvent {
+    /// A turn seen as it happened, at the origin: for tests of the later stages.
+    #[cfg(test)]
+    pub(crate) fn seen(drone: &str, t: f64) -> TurnEvent {
+        TurnEvent {
+            drone: drone.into(),
+            t,
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            angle_deg: 90.0,
+            hidden_between: None,
+        }
+    }
+
     /// The earliest time the turn can have happened.
     pub fn t_min(&self) -> f64 {
         self.hidden_between.map_or(self.t, |w| w[0])
