@@ -79,6 +79,11 @@ struct DelayModel {
     blur: f64,
 }
 
+/// ∬ Φ: ((x² + 1)·Φ(x) + x·φ(x)) / 2, an antiderivative of [`cdf_integral`].
+fn cdf_integral2(x: f64) -> f64 {
+    0.5 * ((x * x + 1.0) * cdf(x) + x * (-0.5 * x * x).exp() / (std::f64::consts::TAU).sqrt())
+}
+
 /// ∫ Φ(x) dx = x·Φ(x) + φ(x).
 fn cdf_integral(x: f64) -> f64 {
     x * cdf(x) + (-0.5 * x * x).exp() / (std::f64::consts::TAU).sqrt()
@@ -102,6 +107,31 @@ impl DelayModel {
         let s = self.blur;
         let part = |lo: f64| s * (cdf_integral((b - lo) / s) - cdf_integral((a - lo) / s));
         ((part(self.lo) - part(self.hi)) / (w * (b - a))).max(0.0)
+    }
+
+    /// The density of a child's turn given a parent's, averaged over the intervals each is known
+    /// to lie in (`[c0, c1]` for the child, `[p0, p1]` for the parent; equal ends for a turn
+    /// seen as it happened): `∬ f(t − s) dt ds / (|c|·|p|)`. Every candidate parent of one
+    /// child is weighed on the same footing, whether seen or hidden.
+    fn pair_density(&self, (c0, c1): (f64, f64), (p0, p1): (f64, f64)) -> f64 {
+        const EPS: f64 = 1e-6;
+        let (wc, wp) = (c1 - c0, p1 - p0);
+        match (wc < EPS, wp < EPS) {
+            (true, true) => self.density(c0 - p0),
+            (true, false) => self.mean_density(c0 - p1, c0 - p0),
+            (false, true) => self.mean_density(c0 - p0, c1 - p0),
+            (false, false) => {
+                let w = (self.hi - self.lo).max(1e-4);
+                let s = self.blur;
+                // N is an antiderivative of the density's antiderivative.
+                let n = |x: f64| {
+                    s * s * (cdf_integral2((x - self.lo) / s) - cdf_integral2((x - self.hi) / s))
+                        / w
+                };
+                let double = (n(c1 - p0) - n(c1 - p1)) - (n(c0 - p0) - n(c0 - p1));
+                (double / (wc * wp)).max(0.0)
+            }
+        }
     }
 
     fn estimate(&self) -> DelayEstimate {
@@ -322,8 +352,10 @@ pub fn graph_from_episodes(
                             if hi <= 0.0 {
                                 continue;
                             }
-                            let d =
-                                model.mean_density((child.t_min() - parent.t_max()).max(0.0), hi);
+                            let d = model.pair_density(
+                                (child.t_min(), child.t_max()),
+                                (parent.t_min(), parent.t_max()),
+                            );
                             if d > 1e-9 * null {
                                 out.push((j, d));
                             }
@@ -697,6 +729,44 @@ mod tests {
             .collect();
         v.sort();
         v
+    }
+
+    #[test]
+    fn hidden_and_seen_turns_are_weighed_alike() {
+        let m = DelayModel {
+            lo: 0.7,
+            hi: 1.3,
+            blur: 0.08,
+        };
+        // Numerical double average over a grid.
+        let numeric = |(c0, c1): (f64, f64), (p0, p1): (f64, f64)| {
+            let k = 400;
+            let mut sum = 0.0;
+            for i in 0..k {
+                for j in 0..k {
+                    let t = c0 + (c1 - c0) * (i as f64 + 0.5) / k as f64;
+                    let s = p0 + (p1 - p0) * (j as f64 + 0.5) / k as f64;
+                    sum += m.density(t - s);
+                }
+            }
+            sum / (k * k) as f64
+        };
+        for (c, p) in [
+            ((10.0, 11.2), (8.6, 9.8)),
+            ((10.0, 10.5), (9.0, 10.4)),
+            ((10.0, 12.0), (6.0, 7.0)),
+        ] {
+            let exact = m.pair_density(c, p);
+            assert!(
+                (exact - numeric(c, p)).abs() < 1e-3,
+                "{c:?} {p:?}: {exact} vs {}",
+                numeric(c, p)
+            );
+        }
+        // Shrinking an interval to a point gives the seen-turn value.
+        let seen = m.pair_density((10.0, 10.0), (9.0, 9.0));
+        assert!((m.pair_density((10.0, 10.0 + 1e-4), (9.0, 9.0 + 1e-4)) - seen).abs() < 1e-3);
+        assert!((seen - 1.0 / 0.6).abs() < 0.01);
     }
 
     #[test]
