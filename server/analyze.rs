@@ -8,13 +8,15 @@ use anyhow::{Context as _, bail};
 use clap::Args;
 use swarmtopo_pipeline::evaluate::evaluate;
 use swarmtopo_pipeline::smooth::{Boundary, Ccma, Kernel, ccma};
+use swarmtopo_pipeline::track::tracks_from_input;
 use swarmtopo_pipeline::tracks::{ParseLimits, parse_tracks, tracks_to_csv};
 use swarmtopo_pipeline::{Params, Report, TrackInput, Tracks, Truth, analyze};
 
 /// Settings of `swarmtopo analyze`.
 #[derive(Debug, Clone, Args)]
 pub struct AnalyzeArgs {
-    /// Track file: CSV with a header naming t,id,x,y,z (any order), or NDJSON.
+    /// Track file: CSV with a header naming t,id,x,y,z (any order), or NDJSON; without ids the
+    /// tracker assigns them.
     pub input: PathBuf,
     /// Print the version-1 report as JSON instead of a summary.
     #[arg(long)]
@@ -22,7 +24,7 @@ pub struct AnalyzeArgs {
     /// Ground truth (truth.json): adds an evaluation to the report.
     #[arg(long)]
     pub truth: Option<PathBuf>,
-    /// Write the tracks the analysis used as CSV t,id,x,y,z.
+    /// Write the tracks the analysis used (after tracking) as CSV t,id,x,y,z.
     #[arg(long)]
     pub tracks_out: Option<PathBuf>,
     /// Set an analysis parameter, e.g. --param tau=0.6 (repeatable; --param list shows them all).
@@ -30,12 +32,11 @@ pub struct AnalyzeArgs {
     pub params: Vec<String>,
 }
 
-/// Reads and parses a track file into labeled tracks.
+/// Reads and parses a track file; rows without ids go through the tracker.
 ///
 /// # Errors
-/// An unreadable file, a malformed one (with the line and field), unlabeled detections, or a
-/// stereo archive.
-pub fn read_tracks(path: &Path) -> anyhow::Result<Tracks> {
+/// An unreadable file, a malformed one (with the line and field), or a stereo archive.
+pub fn read_tracks(path: &Path, params: &Params) -> anyhow::Result<(Tracks, bool)> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     if bytes.starts_with(b"PK\x03\x04")
         || bytes.starts_with(b"\x1f\x8b")
@@ -46,15 +47,10 @@ pub fn read_tracks(path: &Path) -> anyhow::Result<Tracks> {
             path.display()
         );
     }
-    match parse_tracks(&bytes, ParseLimits::default())
-        .with_context(|| path.display().to_string())?
-    {
-        TrackInput::Labeled(t) => Ok(t),
-        TrackInput::Unlabeled(_) => bail!(
-            "{}: the rows carry no drone id; unlabeled detections need the tracker, which this build does not have yet",
-            path.display()
-        ),
-    }
+    let input =
+        parse_tracks(&bytes, ParseLimits::default()).with_context(|| path.display().to_string())?;
+    let tracked = matches!(input, TrackInput::Unlabeled(_));
+    Ok((tracks_from_input(input, params), tracked))
 }
 
 /// The analysis parameters from `--param` pairs.
@@ -85,8 +81,14 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let tracks = read_tracks(&args.input)?;
+    let (tracks, tracked) = read_tracks(&args.input, &params)?;
     let mut report = analyze(&tracks, &params, &mut |_, _| {}, &AtomicBool::new(false))?;
+    if tracked {
+        report.notes.push(format!(
+            "the rows carry no drone ids: the tracker formed {} tracks",
+            tracks.tracks.len()
+        ));
+    }
     if let Some(truth) = &truth {
         let (t0, t1) = tracks.time_span().unwrap_or((0.0, 0.0));
         report.evaluation = Some(evaluate(&report.findings(), truth, t0, t1));
@@ -240,7 +242,7 @@ pub fn run_smooth(args: &SmoothArgs) -> anyhow::Result<()> {
         boundary,
         correction: !args.no_correction,
     };
-    let tracks = read_tracks(&args.input)?;
+    let (tracks, _) = read_tracks(&args.input, &Params::default())?;
     let mut out = String::from("t,id,x,y,z\n");
     for track in &tracks.tracks {
         let pts: Vec<[f64; 3]> = track.points.iter().map(|p| [p.x, p.y, p.z]).collect();

@@ -350,6 +350,48 @@ fn analyze_prints_a_summary_and_the_json_report_with_an_evaluation() {
 }
 
 #[test]
+fn analyze_tracks_unlabeled_detections() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sim");
+    simulate_ok(
+        &dir,
+        &[
+            "--unlabeled",
+            "--topology",
+            "line",
+            "--drones",
+            "6",
+            "--duration",
+            "150",
+            "--seed",
+            "2",
+        ],
+    );
+    let tracks = dir.join("tracks.csv");
+    let truth = dir.join("truth.json");
+    let out = tmp.path().join("tracked.csv");
+    let o = swarmtopo(&[
+        "analyze",
+        tracks.to_str().unwrap(),
+        "--json",
+        "--truth",
+        truth.to_str().unwrap(),
+        "--tracks-out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(report["notes"].to_string().contains("the tracker formed"));
+    assert_eq!(report["verdict"]["topology"], "line");
+    let TrackInput::Labeled(t) =
+        parse_tracks(&std::fs::read(&out).unwrap(), ParseLimits::default()).unwrap()
+    else {
+        panic!()
+    };
+    assert_eq!(t.tracks.len(), 6);
+}
+
+#[test]
 fn analyze_refuses_bad_input_naming_the_line_and_field() {
     let tmp = tempfile::tempdir().unwrap();
     let bad = tmp.path().join("bad.csv");
@@ -361,10 +403,10 @@ fn analyze_refuses_bad_input_naming_the_line_and_field() {
         err.contains("line 3, field \"y\": \"zero\" is not a number"),
         "{err}"
     );
-    std::fs::write(&bad, "t,x,y,z\n0,0,0,0\n").unwrap();
+    std::fs::write(&bad, "t,id,x,y,z\n0,1,0,0,0\n1,,0,0,0\n").unwrap();
     let o = swarmtopo(&["analyze", bad.to_str().unwrap()]);
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("no drone id"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("line 3, field \"id\": empty"));
     let ok = tmp.path().join("ok.csv");
     std::fs::write(&ok, "t,id,x,y,z\n0,1,0,0,0\n1,1,1,0,0\n").unwrap();
     let o = swarmtopo(&["analyze", ok.to_str().unwrap(), "--param", "nope=1"]);

@@ -265,6 +265,95 @@ pub fn score_segments(found: &[FoundSegment], truth: &[TruthSegment]) -> Segment
     }
 }
 
+/// Tracking against true tracks (identities may be named differently).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TrackingScore {
+    /// Root-mean-square distance of matched points, metres.
+    pub rmse_m: f64,
+    /// Times a true drone's matched track changed.
+    pub id_switches: usize,
+    /// 1 − (misses + false tracks + switches) / true points.
+    pub mota: f64,
+    /// Matched points.
+    pub matched: usize,
+    /// True points (every sample of every drone, hidden ones included).
+    pub truth_points: usize,
+    /// Tracked points.
+    pub tracked_points: usize,
+}
+
+/// Matches tracked points to true positions frame by frame (an optimal assignment, pairs
+/// within `max_dist_m`) and counts identity switches.
+pub fn score_tracking(
+    found: &crate::Tracks,
+    truth: &crate::Tracks,
+    max_dist_m: f64,
+) -> TrackingScore {
+    type Frame = Vec<(usize, [f64; 3])>;
+    let key = |t: f64| (t * 1e6).round() as i64;
+    let frames = |tracks: &crate::Tracks| {
+        let mut m: BTreeMap<i64, Frame> = BTreeMap::new();
+        for (i, tr) in tracks.tracks.iter().enumerate() {
+            for p in &tr.points {
+                m.entry(key(p.t)).or_default().push((i, [p.x, p.y, p.z]));
+            }
+        }
+        m
+    };
+    let (ff, tf) = (frames(found), frames(truth));
+    let (mut matched, mut sq, mut switches) = (0usize, 0.0, 0usize);
+    let mut last: BTreeMap<usize, usize> = BTreeMap::new();
+    for (k, t_pts) in &tf {
+        let Some(f_pts) = ff.get(k) else { continue };
+        let cost: Vec<Vec<Option<f64>>> = t_pts
+            .iter()
+            .map(|(_, a)| {
+                f_pts
+                    .iter()
+                    .map(|(_, b)| {
+                        let d =
+                            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
+                                .sqrt();
+                        (d <= max_dist_m).then_some(d * d)
+                    })
+                    .collect()
+            })
+            .collect();
+        for (ti, m) in crate::track::assign(&cost).into_iter().enumerate() {
+            let Some(fi) = m else { continue };
+            matched += 1;
+            sq += cost[ti][fi].unwrap_or(0.0);
+            let (truth_id, found_id) = (t_pts[ti].0, f_pts[fi].0);
+            if last
+                .insert(truth_id, found_id)
+                .is_some_and(|prev| prev != found_id)
+            {
+                switches += 1;
+            }
+        }
+    }
+    let truth_points = truth.point_count();
+    let tracked_points = found.point_count();
+    let misses = truth_points - matched.min(truth_points);
+    let false_tracks = tracked_points - matched.min(tracked_points);
+    TrackingScore {
+        rmse_m: if matched > 0 {
+            (sq / matched as f64).sqrt()
+        } else {
+            0.0
+        },
+        id_switches: switches,
+        mota: if truth_points > 0 {
+            1.0 - (misses + false_tracks + switches) as f64 / truth_points as f64
+        } else {
+            0.0
+        },
+        matched,
+        truth_points,
+        tracked_points,
+    }
+}
+
 /// `num / den`, or, when `den` is 0, 1 if `vacuous` (nothing to find, nothing wrongly found)
 /// else 0.
 fn ratio(num: usize, den: usize, vacuous: bool) -> f64 {

@@ -36,6 +36,7 @@ pub mod resample;
 pub mod segments;
 pub mod smooth;
 pub mod topology;
+pub mod track;
 pub mod tracks;
 pub mod truth;
 pub mod turns;

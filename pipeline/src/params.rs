@@ -48,6 +48,17 @@ pub struct Params {
     pub edge_min_rate: f64,
     /// … and at least this many episodes' worth of support.
     pub edge_min_support: f64,
+    /// Gate of the tracker on the squared Mahalanobis distance (χ², 3 degrees of freedom; 11.34
+    /// is its 99 % point).
+    pub track_gate: f64,
+    /// Hits that confirm a new track.
+    pub track_confirm_hits: usize,
+    /// A confirmed track unseen for longer than this is ended, seconds.
+    pub track_coast_s: f64,
+    /// Standard deviation of the tracker's white acceleration, metres per second squared.
+    pub track_accel_mps2: f64,
+    /// Standard deviation of detection noise assumed by the tracker, metres.
+    pub track_noise_m: f64,
     /// Threshold τ on the best template's confidence; below it the verdict is `unknown`.
     pub tau: f64,
     /// Fewest episodes on each side of a reported topology change.
@@ -77,6 +88,11 @@ impl Default for Params {
             em_iterations: 10,
             edge_min_rate: 0.2,
             edge_min_support: 1.5,
+            track_gate: 11.34,
+            track_confirm_hits: 3,
+            track_coast_s: 5.0,
+            track_accel_mps2: 1.0,
+            track_noise_m: 0.05,
             tau: 0.5,
             segment_min_episodes: 6,
             change_threshold: 1.0,
@@ -108,7 +124,7 @@ pub enum ParamError {
 }
 
 /// `(name, rule)` of every parameter, in declaration order.
-const NAMES: [&str; 21] = [
+const NAMES: [&str; 26] = [
     "resample_hz",
     "max_gap_s",
     "smooth",
@@ -127,6 +143,11 @@ const NAMES: [&str; 21] = [
     "em_iterations",
     "edge_min_rate",
     "edge_min_support",
+    "track_gate",
+    "track_confirm_hits",
+    "track_coast_s",
+    "track_accel_mps2",
+    "track_noise_m",
     "tau",
     "segment_min_episodes",
     "change_threshold",
@@ -224,6 +245,11 @@ impl Params {
             "em_iterations" => self.em_iterations = count()?,
             "edge_min_rate" => self.edge_min_rate = fraction()?,
             "edge_min_support" => self.edge_min_support = non_negative()?,
+            "track_gate" => self.track_gate = positive()?,
+            "track_confirm_hits" => self.track_confirm_hits = count()?.max(1),
+            "track_coast_s" => self.track_coast_s = non_negative()?,
+            "track_accel_mps2" => self.track_accel_mps2 = positive()?,
+            "track_noise_m" => self.track_noise_m = positive()?,
             "tau" => self.tau = fraction()?,
             "segment_min_episodes" => self.segment_min_episodes = count()?.max(1),
             "change_threshold" => self.change_threshold = non_negative()?,

@@ -31,6 +31,14 @@ const ALTITUDE_GAIN: f64 = 1.0;
 /// The formation pull never exceeds this fraction of the cruise speed, so it bends a drone's
 /// heading by at most about 11° and cannot fake or hide a major turn.
 const FORMATION_PULL_MAX: f64 = 0.2;
+/// Drones keep apart: closer than this many times `spacing_m` they push away from each other
+/// (collision avoidance; without it, drones that turned at different times could fly through
+/// each other).
+const SEPARATION_RADIUS: f64 = 0.8;
+/// The push at contact, as a fraction of the cruise speed (it fades to 0 at the radius).
+const SEPARATION_MAX: f64 = 0.5;
+/// The push is recomputed every this many integration steps (it is O(N²)).
+const SEPARATION_EVERY: usize = 5;
 /// Formation keeping resumes this long after the last turn of a manoeuvre, seconds.
 const MANOEUVRE_HOLD_S: f64 = 2.0;
 /// Heading change of a minor jink, degrees: well below the paper's 60° major-turn band.
@@ -144,6 +152,7 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimRun, SimError> {
     let mut truth_points: Vec<Vec<TrackPoint>> = vec![Vec::with_capacity(samples); n];
 
     let mut swarm_heading = heading0;
+    let mut push = vec![[0.0f64; 2]; n];
     let mut next_manoeuvre =
         FIRST_MANOEUVRE_S.max(man.uniform(cfg.interval_min_s, cfg.interval_max_s));
     let mut episode: u32 = 0;
@@ -221,7 +230,10 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimRun, SimError> {
         }
 
         let c = centroid(&drones);
-        for d in &mut drones {
+        if step % SEPARATION_EVERY == 0 {
+            separation(&mut push, &drones, SEPARATION_RADIUS * cfg.spacing_m, v);
+        }
+        for (d, push) in drones.iter_mut().zip(&push) {
             while d.pending.first().is_some_and(|&(at, _)| at <= t) {
                 d.heading = d.pending.remove(0).1;
             }
@@ -262,8 +274,8 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimRun, SimError> {
                 pull = [pull[0] * k, pull[1] * k];
             }
             let cmd = [
-                speed * h.cos() + pull[0],
-                speed * h.sin() + pull[1],
+                speed * h.cos() + pull[0] + push[0],
+                speed * h.sin() + pull[1] + push[1],
                 ALTITUDE_GAIN * (cfg.altitude_m + d.wander - d.pos[2]),
             ];
             for ((vel, pos), cmd) in d.vel.iter_mut().zip(d.pos.iter_mut()).zip(cmd) {
@@ -436,6 +448,34 @@ fn phase(spec: TopologySpec, links: Links, n: usize) -> Phase {
         label,
         links,
         neighbours,
+    }
+}
+
+/// The collision-avoidance push of every drone, m/s: away from each neighbour closer than
+/// `radius`, growing linearly to `SEPARATION_MAX × v` at contact, capped at that in total.
+fn separation(push: &mut [[f64; 2]], drones: &[Drone], radius: f64, v: f64) {
+    for (i, out) in push.iter_mut().enumerate() {
+        let (mut px, mut py) = (0.0, 0.0);
+        let a = drones[i].pos;
+        for (j, other) in drones.iter().enumerate() {
+            if i == j {
+                continue;
+            }
+            let (dx, dy) = (a[0] - other.pos[0], a[1] - other.pos[1]);
+            let d = dx.hypot(dy);
+            if d < radius && d > 1e-9 {
+                let k = SEPARATION_MAX * v * (radius - d) / radius / d;
+                px += dx * k;
+                py += dy * k;
+            }
+        }
+        let norm = px.hypot(py);
+        let cap = SEPARATION_MAX * v;
+        if norm > cap {
+            px *= cap / norm;
+            py *= cap / norm;
+        }
+        *out = [px, py];
     }
 }
 
