@@ -8,7 +8,8 @@
 //! small problems, not one big one. A new track is tentative until it has `track_confirm_hits`
 //! hits; a confirmed track coasts on its prediction through misses (its gate widens with its
 //! uncertainty) and keeps its identity when the drone reappears; it is dropped after
-//! `track_coast_s` without a hit. Only confirmed tracks are output, with the detections they
+//! `track_coast_s` without a hit; while it coasts it moves with the mean velocity of the tracks
+//! still seen, since a drone flies with its swarm. Only confirmed tracks are output, with the detections they
 //! were given (not the predictions).
 
 use crate::params::Params;
@@ -16,6 +17,8 @@ use crate::tracks::{Detections, Track, TrackPoint, Tracks};
 
 /// Speed assumed for a new track's unknown velocity (standard deviation), m/s.
 const NEW_TRACK_SPEED_SD: f64 = 2.0;
+/// Coasting tracks follow the swarm's mean velocity when at least this many tracks are seen.
+const SWARM_MIN_TRACKS: usize = 3;
 /// A tentative track missing this many frames in a row is dropped.
 const TENTATIVE_MISSES: usize = 2;
 
@@ -190,7 +193,22 @@ pub fn tracks_from_detections(detections: &Detections, params: &Params) -> Track
         let end = start + pts[start..].iter().take_while(|p| p.t == t).count();
         let frame = &pts[start..end];
         start = end;
+        // A drone flies with its swarm: a track that is coasting follows the mean velocity of
+        // the confirmed tracks seen in the last frame, not its own last estimate.
+        let seen: Vec<&Filter> = filters
+            .iter()
+            .filter(|f| f.confirmed.is_some() && f.misses == 0)
+            .collect();
+        let swarm_velocity = (seen.len() >= SWARM_MIN_TRACKS).then(|| {
+            let k = seen.len() as f64;
+            [0, 1, 2].map(|i| seen.iter().map(|f| f.axes[i].v).sum::<f64>() / k)
+        });
         for f in &mut filters {
+            if let (Some(v), true) = (swarm_velocity, f.misses > 0 && f.confirmed.is_some()) {
+                for (a, vi) in f.axes.iter_mut().zip(v) {
+                    a.v = vi;
+                }
+            }
             let dt = t - f.t;
             if dt > 0.0 {
                 for a in &mut f.axes {
