@@ -545,3 +545,46 @@ fn relabeled_truth(run: &SimRun, tracked: &Tracks) -> swarmtopo_pipeline::Truth 
     }
     truth
 }
+
+mod never_panics {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+        /// Whatever the tracks hold (few points, huge or tiny coordinates, irregular times,
+        /// repeated positions), the analysis returns a report.
+        #[test]
+        fn arbitrary_tracks_give_a_report(
+            drones in proptest::collection::vec(
+                proptest::collection::vec((0.0f64..0.5, -1e6f64..1e6, -1e3f64..1e3, -1.0f64..1.0), 1..80),
+                1..6,
+            ),
+            scale in prop_oneof![Just(1e-6), Just(1.0), Just(1e9)],
+        ) {
+            let tracks = Tracks {
+                tracks: drones
+                    .iter()
+                    .enumerate()
+                    .map(|(k, steps)| {
+                        let mut t = 0.0;
+                        Track {
+                            id: k.to_string(),
+                            points: steps
+                                .iter()
+                                .map(|&(dt, x, y, z)| {
+                                    t += dt + 1e-3;
+                                    TrackPoint { t, x: x * scale, y: y * scale, z }
+                                })
+                                .collect(),
+                        }
+                    })
+                    .collect(),
+            };
+            let r = analyze(&tracks, &Params::default(), &mut |_, _| {}, &AtomicBool::new(false)).unwrap();
+            prop_assert!(r.verdict.confidence.is_finite());
+            prop_assert!(serde_json::from_str::<serde_json::Value>(&r.to_json()).is_ok());
+        }
+    }
+}
