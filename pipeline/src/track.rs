@@ -17,6 +17,8 @@ use crate::tracks::{Detections, Track, TrackPoint, Tracks};
 
 /// Speed assumed for a new track's unknown velocity (standard deviation), m/s.
 const NEW_TRACK_SPEED_SD: f64 = 2.0;
+/// Process noise of a coasting track that follows the swarm, relative to a seen one.
+const COASTING_NOISE_RATIO: f64 = 0.03;
 /// Coasting tracks follow the swarm's mean velocity when at least this many tracks are seen.
 const SWARM_MIN_TRACKS: usize = 3;
 /// A tentative track missing this many frames in a row is dropped.
@@ -211,6 +213,12 @@ pub fn tracks_from_detections(detections: &Detections, params: &Params) -> Track
             }
             let dt = t - f.t;
             if dt > 0.0 {
+                // Following the swarm, a coasting track drifts less than its own filter would.
+                let q = if f.misses > 0 && swarm_velocity.is_some() {
+                    q * COASTING_NOISE_RATIO
+                } else {
+                    q
+                };
                 for a in &mut f.axes {
                     a.predict(dt, q);
                 }
