@@ -9,7 +9,7 @@
 //! hits; a confirmed track coasts on its prediction through misses (its gate widens with its
 //! uncertainty) and keeps its identity when the drone reappears; it is dropped after
 //! `track_coast_s` without a hit; while it coasts it moves with the mean velocity of the tracks
-//! still seen, since a drone flies with its swarm. Only confirmed tracks are output, with the detections they
+//! still seen, since a drone flies with its swarm, and its uncertainty grows more slowly. Only confirmed tracks are output, with the detections they
 //! were given (not the predictions).
 
 use crate::params::Params;
