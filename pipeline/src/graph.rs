@@ -332,115 +332,9 @@ pub fn graph_from_episodes(
         let null = model
             .density(model.hi + 3.0 * model.blur)
             .max(1e-3 * model.density(0.5 * (model.lo + model.hi)));
-        let reach = model.hi + 6.0 * model.blur;
-        // Candidate parents of every turn with their likelihood under the delay model: earlier
-        // turners of the episode whose lag the model allows.
-        let candidates: Vec<Vec<Vec<(usize, f64)>>> = episodes
-            .iter()
-            .enumerate()
-            .map(|(e, ep)| {
-                (0..ep.turns.len())
-                    .map(|k| {
-                        let child = &ep.turns[k];
-                        let mut out = Vec::new();
-                        for j in (0..k).rev() {
-                            let parent = &ep.turns[j];
-                            if child.t - parent.t > reach + spread[e] {
-                                break;
-                            }
-                            let hi = child.t_max() - parent.t_min();
-                            if hi <= 0.0 {
-                                continue;
-                            }
-                            let d = model.pair_density(
-                                (child.t_min(), child.t_max()),
-                                (parent.t_min(), parent.t_max()),
-                            );
-                            if d > 1e-9 * null {
-                                out.push((j, d));
-                            }
-                        }
-                        out
-                    })
-                    .collect()
-            })
-            .collect();
-        // The spatial prior enters as pseudo-episodes shared among a drone's candidate parents
-        // in proportion to their closeness: it decides where the timing cannot, and fades as
-        // episodes that tell the candidates apart accumulate.
-        let mut near_sum = vec![0.0f64; (n + 1) * n];
-        let mut near_count = vec![0.0f64; (n + 1) * n];
-        for (e, ep_c) in candidates.iter().enumerate() {
-            for (k, cs) in ep_c.iter().enumerate() {
-                let Some(c) = ids[e][k] else { continue };
-                for &(j, _) in cs {
-                    if let Some(p) = ids[e][j] {
-                        near_sum[cell(p, c)] += spatial(e, k, j);
-                        near_count[cell(p, c)] += 1.0;
-                    }
-                }
-                near_sum[cell(null_row, c)] = 1.0;
-                near_count[cell(null_row, c)] = 1.0;
-            }
-        }
-        let near: Vec<f64> = near_sum
-            .iter()
-            .zip(&near_count)
-            .map(|(s, c)| if *c > 0.0 { s / c } else { 0.0 })
-            .collect();
-        // Per child: number of candidate parents (with "unseen") and their summed closeness.
-        let mut kinds = vec![0.0f64; n];
-        let mut near_total = vec![0.0f64; n];
-        for p in 0..=n {
-            for c in 0..n {
-                if near_count[cell(p, c)] > 0.0 {
-                    kinds[c] += 1.0;
-                    near_total[c] += near[cell(p, c)];
-                }
-            }
-        }
-        // Mixture weights by many cheap EM steps with the likelihoods fixed: where several
-        // candidates fit a turn equally well, only the episodes that tell them apart move the
-        // weights, so convergence is slow and needs the inner loop.
-        let mut counts = vec![0.0f64; (n + 1) * n];
-        let mut totals = vec![0.0f64; n];
-        for _ in 0..INNER_ITERATIONS {
-            counts.iter_mut().for_each(|x| *x = 0.0);
-            totals.iter_mut().for_each(|x| *x = 0.0);
-            for (e, ep_c) in candidates.iter().enumerate() {
-                for (k, cs) in ep_c.iter().enumerate().skip(1) {
-                    let Some(c) = ids[e][k] else { continue };
-                    let nw = null * theta[cell(null_row, c)];
-                    let z: f64 = nw
-                        + cs.iter()
-                            .filter_map(|&(j, d)| ids[e][j].map(|p| d * theta[cell(p, c)]))
-                            .sum::<f64>();
-                    for &(j, d) in cs {
-                        if let Some(p) = ids[e][j] {
-                            counts[cell(p, c)] += d * theta[cell(p, c)] / z;
-                        }
-                    }
-                    counts[cell(null_row, c)] += nw / z;
-                    totals[c] += 1.0;
-                }
-            }
-            let mut change = 0.0f64;
-            for p in 0..=n {
-                for c in 0..n {
-                    let i = cell(p, c);
-                    if near_count[i] == 0.0 {
-                        continue;
-                    }
-                    let pseudo = alpha * kinds[c] * near[i] / near_total[c].max(1e-9);
-                    let next = (counts[i] + pseudo) / (totals[c] + alpha * kinds[c]) * kinds[c];
-                    change = change.max((next - theta[i]).abs());
-                    theta[i] = next;
-                }
-            }
-            if change < 1e-6 {
-                break;
-            }
-        }
+        let candidates = candidates_under(&model, episodes, &spread, null);
+        let prior = ParentPrior::new(&candidates, &ids, &spatial, n, alpha);
+        learn_parent_weights(&mut theta, &candidates, &ids, &prior, null, n);
         // Posteriors with the learned weights; support and lags from them.
         support.iter_mut().for_each(|x| *x = 0.0);
         let mut lags: Vec<(f64, f64)> = Vec::new();
@@ -489,11 +383,11 @@ pub fn graph_from_episodes(
             let mut usual: Vec<Option<usize>> = vec![None; n];
             for (c, slot) in usual.iter_mut().enumerate() {
                 let total: f64 = (0..n)
-                    .filter(|&p| near_count[cell(p, c)] > 0.0)
+                    .filter(|&p| prior.near_count[cell(p, c)] > 0.0)
                     .map(|p| theta[cell(p, c)])
                     .sum();
                 *slot = (0..n)
-                    .filter(|&p| p != c && near_count[cell(p, c)] > 0.0)
+                    .filter(|&p| p != c && prior.near_count[cell(p, c)] > 0.0)
                     .max_by(|&a, &b| theta[cell(a, c)].total_cmp(&theta[cell(b, c)]))
                     .filter(|&p| theta[cell(p, c)] >= USUAL_PARENT_SHARE * total);
             }
@@ -627,6 +521,169 @@ pub fn graph_from_episodes(
         attributions,
         pair_support,
         pair_episodes,
+    }
+}
+
+/// Per episode, per turn: its candidate parents (index in the episode) with the delay density.
+type Candidates = Vec<Vec<Vec<(usize, f64)>>>;
+
+/// Candidate parents of every turn with their likelihood under the delay model: earlier
+/// turners of the episode whose lag the model allows (looking back no further than the
+/// window's end plus the episode's widest turn-time uncertainty).
+fn candidates_under(
+    model: &DelayModel,
+    episodes: &[Episode],
+    spread: &[f64],
+    null: f64,
+) -> Candidates {
+    let reach = model.hi + 6.0 * model.blur;
+    episodes
+        .iter()
+        .enumerate()
+        .map(|(e, ep)| {
+            (0..ep.turns.len())
+                .map(|k| {
+                    let child = &ep.turns[k];
+                    let mut out = Vec::new();
+                    for j in (0..k).rev() {
+                        let parent = &ep.turns[j];
+                        if child.t - parent.t > reach + spread[e] {
+                            break;
+                        }
+                        if child.t_max() - parent.t_min() <= 0.0 {
+                            continue;
+                        }
+                        let d = model.pair_density(
+                            (child.t_min(), child.t_max()),
+                            (parent.t_min(), parent.t_max()),
+                        );
+                        if d > 1e-9 * null {
+                            out.push((j, d));
+                        }
+                    }
+                    out
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The prior of every drone's parent distribution. The spatial prior enters as pseudo-episodes
+/// shared among a drone's candidate parents in proportion to their closeness: it decides where
+/// the timing cannot, and fades as episodes that tell the candidates apart accumulate.
+struct ParentPrior {
+    /// Mean closeness per (parent, child) cell; the "unseen" row is 1.
+    near: Vec<f64>,
+    /// How often each (parent, child) pair was a candidate (0: never).
+    near_count: Vec<f64>,
+    /// Per child: number of candidate parents, "unseen" included.
+    kinds: Vec<f64>,
+    /// Per child: summed closeness of its candidates.
+    near_total: Vec<f64>,
+    /// Smoothing, pseudo-episodes per candidate.
+    alpha: f64,
+}
+
+impl ParentPrior {
+    fn new(
+        candidates: &Candidates,
+        ids: &[Vec<Option<usize>>],
+        spatial: &dyn Fn(usize, usize, usize) -> f64,
+        n: usize,
+        alpha: f64,
+    ) -> Self {
+        let cell = |p: usize, c: usize| p * n + c;
+        let mut near_sum = vec![0.0f64; (n + 1) * n];
+        let mut near_count = vec![0.0f64; (n + 1) * n];
+        for (e, ep_c) in candidates.iter().enumerate() {
+            for (k, cs) in ep_c.iter().enumerate() {
+                let Some(c) = ids[e][k] else { continue };
+                for &(j, _) in cs {
+                    if let Some(p) = ids[e][j] {
+                        near_sum[cell(p, c)] += spatial(e, k, j);
+                        near_count[cell(p, c)] += 1.0;
+                    }
+                }
+                near_sum[cell(n, c)] = 1.0;
+                near_count[cell(n, c)] = 1.0;
+            }
+        }
+        let near: Vec<f64> = near_sum
+            .iter()
+            .zip(&near_count)
+            .map(|(s, c)| if *c > 0.0 { s / c } else { 0.0 })
+            .collect();
+        let mut kinds = vec![0.0f64; n];
+        let mut near_total = vec![0.0f64; n];
+        for p in 0..=n {
+            for c in 0..n {
+                if near_count[cell(p, c)] > 0.0 {
+                    kinds[c] += 1.0;
+                    near_total[c] += near[cell(p, c)];
+                }
+            }
+        }
+        ParentPrior {
+            near,
+            near_count,
+            kinds,
+            near_total,
+            alpha,
+        }
+    }
+}
+
+/// Mixture weights of every drone's parent distribution, by many cheap EM steps with the
+/// likelihoods fixed: where several candidates fit a turn equally well, only the episodes that
+/// tell them apart move the weights, so convergence is slow and needs the inner loop.
+fn learn_parent_weights(
+    theta: &mut [f64],
+    candidates: &Candidates,
+    ids: &[Vec<Option<usize>>],
+    prior: &ParentPrior,
+    null: f64,
+    n: usize,
+) {
+    let cell = |p: usize, c: usize| p * n + c;
+    let mut counts = vec![0.0f64; (n + 1) * n];
+    let mut totals = vec![0.0f64; n];
+    for _ in 0..INNER_ITERATIONS {
+        counts.iter_mut().for_each(|x| *x = 0.0);
+        totals.iter_mut().for_each(|x| *x = 0.0);
+        for (e, ep_c) in candidates.iter().enumerate() {
+            for (k, cs) in ep_c.iter().enumerate().skip(1) {
+                let Some(c) = ids[e][k] else { continue };
+                let nw = null * theta[cell(n, c)];
+                let z: f64 = nw
+                    + cs.iter()
+                        .filter_map(|&(j, d)| ids[e][j].map(|p| d * theta[cell(p, c)]))
+                        .sum::<f64>();
+                for &(j, d) in cs {
+                    if let Some(p) = ids[e][j] {
+                        counts[cell(p, c)] += d * theta[cell(p, c)] / z;
+                    }
+                }
+                counts[cell(n, c)] += nw / z;
+                totals[c] += 1.0;
+            }
+        }
+        let mut change = 0.0f64;
+        for p in 0..=n {
+            for c in 0..n {
+                let i = cell(p, c);
+                if prior.near_count[i] == 0.0 {
+                    continue;
+                }
+                let (alpha, kinds) = (prior.alpha, prior.kinds[c]);
+                let pseudo = alpha * kinds * prior.near[i] / prior.near_total[c].max(1e-9);
+                let next = (counts[i] + pseudo) / (totals[c] + alpha * kinds) * kinds;
+                change = change.max((next - theta[i]).abs());
+                theta[i] = next;
+            }
+        }
+        if change < 1e-6 {
+            break;
+        }
     }
 }
 
