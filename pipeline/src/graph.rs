@@ -669,14 +669,14 @@ fn learn_parent_weights(
         }
         let mut change = 0.0f64;
         for p in 0..=n {
-            for c in 0..n {
+            for (c, &total) in totals.iter().enumerate() {
                 let i = cell(p, c);
                 if prior.near_count[i] == 0.0 {
                     continue;
                 }
                 let (alpha, kinds) = (prior.alpha, prior.kinds[c]);
                 let pseudo = alpha * kinds * prior.near[i] / prior.near_total[c].max(1e-9);
-                let next = (counts[i] + pseudo) / (totals[c] + alpha * kinds) * kinds;
+                let next = (counts[i] + pseudo) / (total + alpha * kinds) * kinds;
                 change = change.max((next - theta[i]).abs());
                 theta[i] = next;
             }
