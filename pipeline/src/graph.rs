@@ -374,57 +374,9 @@ pub fn graph_from_episodes(
         // 1 − q quantiles sit q of the width inside its ends.
         if !fixed && round + 1 < params.em_iterations.max(1) {
             lags.retain(|&(_, w)| w >= 0.5);
-            // A window that is too narrow cannot widen from its own attributions (the long
-            // hops it leaves out are given to wrong parents), so the lags from each drone's
-            // usual parent count too, in every episode where both turned in view.
-            // Only drones that mostly hear from one parent have a usual parent: a mesh drone
-            // hears from several, and the lag from any one of them may span other paths.
-            let mut usual_lags: Vec<(f64, f64)> = Vec::new();
-            let mut usual: Vec<Option<usize>> = vec![None; n];
-            for (c, slot) in usual.iter_mut().enumerate() {
-                let total: f64 = (0..n)
-                    .filter(|&p| prior.near_count[cell(p, c)] > 0.0)
-                    .map(|p| theta[cell(p, c)])
-                    .sum();
-                *slot = (0..n)
-                    .filter(|&p| p != c && prior.near_count[cell(p, c)] > 0.0)
-                    .max_by(|&a, &b| theta[cell(a, c)].total_cmp(&theta[cell(b, c)]))
-                    .filter(|&p| theta[cell(p, c)] >= USUAL_PARENT_SHARE * total);
-            }
-            for (e, ep) in episodes.iter().enumerate() {
-                let at: HashMap<usize, &crate::turns::TurnEvent> = ids[e]
-                    .iter()
-                    .zip(&ep.turns)
-                    .filter_map(|(id, t)| id.map(|i| (i, t)))
-                    .collect();
-                for (c, child) in &at {
-                    let Some(parent) = usual[*c].and_then(|p| at.get(&p)) else {
-                        continue;
-                    };
-                    if child.hidden_between.is_some() || parent.hidden_between.is_some() {
-                        continue;
-                    }
-                    let lag = child.t - parent.t;
-                    if lag > 0.0 && lag <= USUAL_PARENT_REACH * model.hi {
-                        usual_lags.push((lag, 1.0));
-                    }
-                }
-            }
-            if lags.len() >= 3 {
-                let q = WINDOW_QUANTILE;
-                let low = weighted_quantile(&mut lags, q);
-                let mut high = weighted_quantile(&mut lags, 1.0 - q);
-                if usual_lags.len() >= 3 {
-                    // They only ever widen the window's long end: a short lag from a usual
-                    // parent can be a message that came another way.
-                    high = high.max(weighted_quantile(&mut usual_lags, 1.0 - q));
-                }
-                let width = ((high - low) / (1.0 - 2.0 * q)).max(0.0);
-                model = DelayModel {
-                    lo: (low - q * width).max(0.0),
-                    hi: high + q * width,
-                    blur: params.min_delay_sd_s,
-                };
+            let mut usual = usual_parent_lags(episodes, &ids, &theta, &prior, n, model.hi);
+            if let Some(m) = fit_window(&mut lags, &mut usual, params.min_delay_sd_s) {
+                model = m;
             }
         }
     }
@@ -685,6 +637,77 @@ fn learn_parent_weights(
             break;
         }
     }
+}
+
+/// Lags from each drone's usual parent, in every episode where both turned in view, up to
+/// [`USUAL_PARENT_REACH`] times the window's end. A window that is too narrow cannot widen from
+/// its own attributions (the long hops it leaves out are given to wrong parents), so these count
+/// too. Only drones that mostly hear from one parent have a usual parent: a mesh drone hears
+/// from several, and the lag from any one of them may span other paths.
+fn usual_parent_lags(
+    episodes: &[Episode],
+    ids: &[Vec<Option<usize>>],
+    theta: &[f64],
+    prior: &ParentPrior,
+    n: usize,
+    window_end: f64,
+) -> Vec<(f64, f64)> {
+    let cell = |p: usize, c: usize| p * n + c;
+    let usual: Vec<Option<usize>> = (0..n)
+        .map(|c| {
+            let total: f64 = (0..n)
+                .filter(|&p| prior.near_count[cell(p, c)] > 0.0)
+                .map(|p| theta[cell(p, c)])
+                .sum();
+            (0..n)
+                .filter(|&p| p != c && prior.near_count[cell(p, c)] > 0.0)
+                .max_by(|&a, &b| theta[cell(a, c)].total_cmp(&theta[cell(b, c)]))
+                .filter(|&p| theta[cell(p, c)] >= USUAL_PARENT_SHARE * total)
+        })
+        .collect();
+    let mut lags = Vec::new();
+    for (e, ep) in episodes.iter().enumerate() {
+        let at: HashMap<usize, &crate::turns::TurnEvent> = ids[e]
+            .iter()
+            .zip(&ep.turns)
+            .filter_map(|(id, t)| id.map(|i| (i, t)))
+            .collect();
+        for (c, child) in &at {
+            let Some(parent) = usual[*c].and_then(|p| at.get(&p)) else {
+                continue;
+            };
+            if child.hidden_between.is_some() || parent.hidden_between.is_some() {
+                continue;
+            }
+            let lag = child.t - parent.t;
+            if lag > 0.0 && lag <= USUAL_PARENT_REACH * window_end {
+                lags.push((lag, 1.0));
+            }
+        }
+    }
+    lags
+}
+
+/// The delay window from the confidently attributed lags: for a uniform law the q and 1 − q
+/// quantiles sit q of the width inside its ends. The usual parents' lags only ever widen its
+/// long end (a short lag from a usual parent can be a message that came another way). `None`
+/// with fewer than three lags.
+fn fit_window(lags: &mut [(f64, f64)], usual: &mut [(f64, f64)], blur: f64) -> Option<DelayModel> {
+    if lags.len() < 3 {
+        return None;
+    }
+    let q = WINDOW_QUANTILE;
+    let low = weighted_quantile(lags, q);
+    let mut high = weighted_quantile(lags, 1.0 - q);
+    if usual.len() >= 3 {
+        high = high.max(weighted_quantile(usual, 1.0 - q));
+    }
+    let width = ((high - low) / (1.0 - 2.0 * q)).max(0.0);
+    Some(DelayModel {
+        lo: (low - q * width).max(0.0),
+        hi: high + q * width,
+        blur,
+    })
 }
 
 /// Median over turns of the distance from the turning drone to its nearest other drone.
