@@ -175,6 +175,26 @@ fn rows(duration: f64) -> Vec<Row> {
         }),
     });
     rows.push(Row {
+        name: "fast swarm 1.5 m/s, mixed",
+        paper: "-",
+        target: true,
+        config: Box::new(move |s| SimConfig {
+            topology: mixed(s, 9),
+            speed_mps: 1.5,
+            ..base(s)
+        }),
+    });
+    rows.push(Row {
+        name: "10 Hz sensor, mixed",
+        paper: "-",
+        target: true,
+        config: Box::new(move |s| SimConfig {
+            topology: mixed(s, 9),
+            rate_hz: 10.0,
+            ..base(s)
+        }),
+    });
+    rows.push(Row {
         name: "noise 5 cm, mixed",
         paper: "-",
         target: true,
