@@ -244,8 +244,7 @@ fn run_one(cfg: &SimConfig, params: &Params) -> anyhow::Result<Outcome> {
 /// # Errors
 /// A bad parameter or a failed simulation.
 pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
-    let mut params = Params::default();
-    params.apply(args.params.iter().map(String::as_str))?;
+    let params = crate::analyze::params_from(&args.params)?;
     let rows = rows(args.duration);
     let jobs: Vec<(usize, u64)> = (0..rows.len())
         .flat_map(|r| (args.first_seed..args.first_seed + args.seeds).map(move |s| (r, s)))

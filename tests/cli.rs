@@ -14,6 +14,14 @@ fn swarmtopo(args: &[&str]) -> Output {
         .expect("run swarmtopo")
 }
 
+/// A track file with ids, parsed.
+fn labeled_file(path: &Path) -> Tracks {
+    match parse_tracks(&std::fs::read(path).unwrap(), ParseLimits::default()).unwrap() {
+        TrackInput::Labeled(t) => t,
+        TrackInput::Unlabeled(_) => panic!("{} has no ids", path.display()),
+    }
+}
+
 fn simulate_ok(dir: &Path, extra: &[&str]) -> (TrackInput, Truth) {
     let out = dir.to_str().unwrap();
     let mut args = vec!["simulate", "--rate", "10", "--out", out];
@@ -341,11 +349,7 @@ fn analyze_prints_a_summary_and_the_json_report_with_an_evaluation() {
     assert_eq!(report["schema"], "swarmtopo.report/v1");
     assert_eq!(report["verdict"]["topology"], "star");
     assert_eq!(report["evaluation"]["verdict_correct"], true);
-    let TrackInput::Labeled(used) =
-        parse_tracks(&std::fs::read(&out).unwrap(), ParseLimits::default()).unwrap()
-    else {
-        panic!()
-    };
+    let used = labeled_file(&out);
     assert_eq!(used.tracks.len(), 9);
 }
 
@@ -383,11 +387,7 @@ fn analyze_tracks_unlabeled_detections() {
     let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(report["notes"].to_string().contains("the tracker formed"));
     assert_eq!(report["verdict"]["topology"], "line");
-    let TrackInput::Labeled(t) =
-        parse_tracks(&std::fs::read(&out).unwrap(), ParseLimits::default()).unwrap()
-    else {
-        panic!()
-    };
+    let t = labeled_file(&out);
     assert_eq!(t.tracks.len(), 6);
 }
 

@@ -180,7 +180,7 @@ const CORRELATION_MAX_LAG_S: f64 = 3.0;
 const CORRELATION_WEIGHT: f64 = 0.5;
 
 fn useful_episodes(episodes: &[Episode]) -> usize {
-    episodes.iter().filter(|e| e.turns.len() >= 2).count()
+    episodes.iter().filter(|e| e.is_cascade()).count()
 }
 
 /// Adds, for every drone, the link from its correlation leader: among the drones it follows by
@@ -229,7 +229,7 @@ const SINGLE_INITIATOR_DISCOUNT: f64 = 0.8;
 /// The drone that started (nearly) every episode, when there is one and at least three episodes.
 fn single_initiator(episodes: &[Episode]) -> Option<String> {
     let mut count: BTreeMap<&str, usize> = BTreeMap::new();
-    let useful: Vec<&Episode> = episodes.iter().filter(|e| e.turns.len() >= 2).collect();
+    let useful: Vec<&Episode> = episodes.iter().filter(|e| e.is_cascade()).collect();
     for e in &useful {
         if let Some(i) = e.initiator() {
             *count.entry(i).or_default() += 1;
@@ -293,7 +293,7 @@ pub fn infer(
 fn verdict_of(graph: &CommGraph, episodes: &[Episode], params: &Params) -> Verdict {
     let mut active: Vec<&str> = episodes
         .iter()
-        .filter(|e| e.turns.len() >= 2)
+        .filter(|e| e.is_cascade())
         .flat_map(|e| e.turns.iter().map(|t| t.drone.as_str()))
         .collect();
     active.sort_unstable();
@@ -310,7 +310,7 @@ fn verdict_of(graph: &CommGraph, episodes: &[Episode], params: &Params) -> Verdi
             ))
         })
         .collect();
-    let useful = episodes.iter().filter(|e| e.turns.len() >= 2).count();
+    let useful = useful_episodes(episodes);
     let mut verdict = classify(active.len(), &links, useful, params.tau);
     let resolution = RESOLUTION_SDS * params.min_delay_sd_s;
     if graph.delay.mean_s < resolution {
@@ -351,7 +351,7 @@ fn pattern_and_roles(
     let mut waves_of: BTreeMap<String, BTreeMap<usize, usize>> = BTreeMap::new();
     let mut counted = 0;
     for (ep, attrs) in episodes.iter().zip(&graph.attributions) {
-        if ep.turns.len() < 2 {
+        if !ep.is_cascade() {
             continue;
         }
         counted += 1;
@@ -425,8 +425,14 @@ fn segments(
             .map(|e| Edge::new(e.source.clone(), e.target.clone()))
             .collect()
     };
+    // Every final segment was inferred as one side of a split during the search: keep them.
+    let mut inferred: HashMap<(usize, usize), (CommGraph, Verdict)> = HashMap::new();
     let mut classify_range = |r: std::ops::Range<usize>| -> Topology {
-        infer(&episodes[r], drones, positions, params).1.topology
+        inferred
+            .entry((r.start, r.end))
+            .or_insert_with(|| infer(&episodes[r], drones, positions, params))
+            .1
+            .topology
     };
     let cuts = change_points(
         episodes,
@@ -449,7 +455,9 @@ fn segments(
     bounds.push(episodes.len());
     let mut out = Vec::new();
     for w in bounds.windows(2) {
-        let (g, v) = infer(&episodes[w[0]..w[1]], drones, positions, params);
+        let (g, v) = inferred
+            .remove(&(w[0], w[1]))
+            .unwrap_or_else(|| infer(&episodes[w[0]..w[1]], drones, positions, params));
         let start = if w[0] == 0 {
             t0
         } else {

@@ -22,6 +22,12 @@ pub struct Episode {
 }
 
 impl Episode {
+    /// Whether more than one drone turned: only then does the episode say who passed the
+    /// manoeuvre to whom.
+    pub fn is_cascade(&self) -> bool {
+        self.turns.len() >= 2
+    }
+
     /// The initiator: the drone that turned first.
     pub fn initiator(&self) -> Option<&str> {
         self.turns.first().map(|t| t.drone.as_str())

@@ -169,8 +169,6 @@ pub struct CommGraph {
     pub attributions: Vec<Vec<Attribution>>,
     /// Per unordered pair of node indices: summed support (both directions).
     pub pair_support: HashMap<(usize, usize), f64>,
-    /// Per unordered pair: episodes in which both turned.
-    pub pair_episodes: HashMap<(usize, usize), usize>,
 }
 
 /// The delay window is fitted to this quantile of the attributed lags at each end: near the
@@ -274,11 +272,6 @@ pub fn graph_from_episodes(
             }
         }
     }
-    let pair_episodes: HashMap<(usize, usize), usize> = (0..n)
-        .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
-        .filter(|&(a, b)| together[cell(a, b)] > 0)
-        .map(|(a, b)| ((a, b), together[cell(a, b)] as usize))
-        .collect();
 
     let scale = spatial_length(episodes, &nodes, positions) * params.spatial_scale;
     let spatial = |e: usize, k: usize, j: usize| -> f64 {
@@ -425,7 +418,7 @@ pub fn graph_from_episodes(
     let mut pairs: Vec<(&(usize, usize), &f64)> = wins.iter().collect();
     pairs.sort_by(|a, b| a.0.cmp(b.0));
     for (&(a, b), &s) in pairs {
-        let count = pair_episodes.get(&(a, b)).copied().unwrap_or(0) as f64;
+        let count = f64::from(together[cell(a, b)]);
         let rate = if count > 0.0 { s / count } else { 0.0 };
         if rate < params.edge_min_rate || s < params.edge_min_support {
             continue;
@@ -472,7 +465,6 @@ pub fn graph_from_episodes(
         delay: model.estimate(),
         attributions,
         pair_support,
-        pair_episodes,
     }
 }
 

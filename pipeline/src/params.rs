@@ -178,41 +178,18 @@ impl Params {
                 .filter(|v| v.is_finite())
                 .ok_or_else(|| invalid("is not a finite number"))
         };
-        let positive = || {
-            num().and_then(|v| {
-                if v > 0.0 {
-                    Ok(v)
-                } else {
-                    Err(invalid("must be positive"))
-                }
-            })
+        // A number that must satisfy `ok`, else the rule is named.
+        let ranged = |ok: fn(f64) -> bool, rule: &'static str| {
+            num().and_then(|v| if ok(v) { Ok(v) } else { Err(invalid(rule)) })
         };
-        let non_negative = || {
-            num().and_then(|v| {
-                if v >= 0.0 {
-                    Ok(v)
-                } else {
-                    Err(invalid("must not be negative"))
-                }
-            })
-        };
-        let fraction = || {
-            num().and_then(|v| {
-                if (0.0..=1.0).contains(&v) {
-                    Ok(v)
-                } else {
-                    Err(invalid("must be between 0 and 1"))
-                }
-            })
-        };
+        let positive = || ranged(|v| v > 0.0, "must be positive");
+        let non_negative = || ranged(|v| v >= 0.0, "must not be negative");
+        let fraction = || ranged(|v| (0.0..=1.0).contains(&v), "must be between 0 and 1");
         let angle = || {
-            num().and_then(|v| {
-                if (0.0..=180.0).contains(&v) {
-                    Ok(v)
-                } else {
-                    Err(invalid("must be between 0 and 180 degrees"))
-                }
-            })
+            ranged(
+                |v| (0.0..=180.0).contains(&v),
+                "must be between 0 and 180 degrees",
+            )
         };
         let count = || {
             value

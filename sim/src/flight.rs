@@ -9,7 +9,7 @@
 //! forwards it to its other neighbours, each hop taking a freshly drawn delay. The truth turn
 //! time is the moment the message reaches the drone.
 
-use swarmtopo_pipeline::topology::{Adjacency, Edge, classify_exact};
+use swarmtopo_pipeline::topology::{Adjacency, Edge, classify_exact, cmp_labels};
 use swarmtopo_pipeline::truth::{Occlusion, Truth, TruthSegment, TruthTurn};
 use swarmtopo_pipeline::{Detections, Topology, Track, TrackInput, TrackPoint, Tracks};
 
@@ -287,13 +287,11 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimRun, SimError> {
 
     turns.sort_by(|a, b| {
         a.t.total_cmp(&b.t)
-            .then_with(|| swarmtopo_pipeline::topology::cmp_labels(&a.drone, &b.drone))
+            .then_with(|| cmp_labels(&a.drone, &b.drone))
     });
     let occlusions = occlusions(cfg, &labels);
     for turn in &mut turns {
-        turn.hidden = occlusions
-            .iter()
-            .any(|o| o.drone == turn.drone && o.start_s <= turn.t && turn.t < o.end_s);
+        turn.hidden = hidden_at(occlusions.iter().filter(|o| o.drone == turn.drone), turn.t);
     }
     let truth_tracks = Tracks {
         tracks: labels
@@ -307,9 +305,7 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimRun, SimError> {
     };
     let observed = observe(cfg, &truth_tracks, &occlusions);
     let mut truth_tracks = truth_tracks;
-    truth_tracks
-        .tracks
-        .sort_by(|a, b| swarmtopo_pipeline::topology::cmp_labels(&a.id, &b.id));
+    truth_tracks.tracks.sort_by(|a, b| cmp_labels(&a.id, &b.id));
 
     let edges_of = |p: &Phase| -> Vec<Edge> {
         p.links
@@ -335,7 +331,7 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimRun, SimError> {
         _ => Vec::new(),
     };
     let mut drone_labels = labels.clone();
-    drone_labels.sort_by(|a, b| swarmtopo_pipeline::topology::cmp_labels(a, b));
+    drone_labels.sort_by(|a, b| cmp_labels(a, b));
     let truth = Truth {
         topology: first.label,
         edges: edges_of(&first),
@@ -602,22 +598,30 @@ fn occlusions(cfg: &SimConfig, labels: &[String]) -> Vec<Occlusion> {
     out
 }
 
+/// Whether `t` falls in one of the hidden intervals.
+fn hidden_at<'a>(mut intervals: impl Iterator<Item = &'a Occlusion>, t: f64) -> bool {
+    intervals.any(|o| o.start_s <= t && t < o.end_s)
+}
+
 /// What the sensor sees: noise added, hidden rows dropped, labels removed if asked.
 fn observe(cfg: &SimConfig, truth: &Tracks, occlusions: &[Occlusion]) -> TrackInput {
     let mut noise = Rand::new(cfg.seed, Stream::Noise);
     let samples = truth.tracks.first().map_or(0, |t| t.points.len());
     let mut observed: Vec<Vec<TrackPoint>> = vec![Vec::with_capacity(samples); truth.tracks.len()];
+    // Each drone's own hidden intervals, looked up at every sample.
+    let hidden: Vec<Vec<&Occlusion>> = truth
+        .tracks
+        .iter()
+        .map(|t| occlusions.iter().filter(|o| o.drone == t.id).collect())
+        .collect();
     for k in 0..samples {
-        for (track, out) in truth.tracks.iter().zip(observed.iter_mut()) {
+        for ((track, out), mine) in truth.tracks.iter().zip(observed.iter_mut()).zip(&hidden) {
             let p = track.points[k];
             let mut e = [0.0; 3];
             for x in &mut e {
                 *x = cfg.noise_m * noise.normal();
             }
-            let hidden = occlusions
-                .iter()
-                .any(|o| o.drone == track.id && o.start_s <= p.t && p.t < o.end_s);
-            if !hidden {
+            if !hidden_at(mine.iter().copied(), p.t) {
                 out.push(TrackPoint {
                     t: p.t,
                     x: p.x + e[0],
@@ -653,7 +657,7 @@ fn observe(cfg: &SimConfig, truth: &Tracks, occlusions: &[Occlusion]) -> TrackIn
                 points,
             })
             .collect();
-        tracks.sort_by(|a, b| swarmtopo_pipeline::topology::cmp_labels(&a.id, &b.id));
+        tracks.sort_by(|a, b| cmp_labels(&a.id, &b.id));
         TrackInput::Labeled(Tracks { tracks })
     }
 }
