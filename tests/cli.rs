@@ -296,31 +296,36 @@ fn help_documents_every_option() {
     }
 }
 
-#[test]
-fn analyze_prints_a_summary_and_the_json_report_with_an_evaluation() {
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("sim");
-    simulate_ok(
-        &dir,
-        &[
-            "--topology",
-            "star-arms",
-            "--duration",
-            "150",
-            "--seed",
-            "3",
-        ],
-    );
-    let tracks = dir.join("tracks.csv");
-    let truth = dir.join("truth.json");
-    let o = swarmtopo(&[
+/// Simulates with `sim_args`, then runs `analyze` on the result with its truth and `extra`;
+/// returns what it printed.
+fn analyze_simulated(tmp: &Path, sim_args: &[&str], extra: &[&str]) -> String {
+    let dir = tmp.join("sim");
+    simulate_ok(&dir, sim_args);
+    let (tracks, truth) = (dir.join("tracks.csv"), dir.join("truth.json"));
+    let mut args = vec![
         "analyze",
         tracks.to_str().unwrap(),
         "--truth",
         truth.to_str().unwrap(),
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let o = swarmtopo(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let text = String::from_utf8_lossy(&o.stdout);
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+#[test]
+fn analyze_prints_a_summary_and_the_json_report_with_an_evaluation() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sim = [
+        "--topology",
+        "star-arms",
+        "--duration",
+        "150",
+        "--seed",
+        "3",
+    ];
+    let text = analyze_simulated(tmp.path(), &sim, &[]);
     for part in [
         "verdict: star",
         "links (",
@@ -333,62 +338,45 @@ fn analyze_prints_a_summary_and_the_json_report_with_an_evaluation() {
         assert!(text.contains(part), "summary lacks {part:?}:\n{text}");
     }
     let out = tmp.path().join("used.csv");
-    let o = swarmtopo(&[
-        "analyze",
-        tracks.to_str().unwrap(),
+    let extra = [
         "--json",
-        "--truth",
-        truth.to_str().unwrap(),
         "--tracks-out",
         out.to_str().unwrap(),
         "--param",
         "tau=0.4",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    ];
+    let json = analyze_simulated(tmp.path(), &sim, &extra);
+    let report: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(report["schema"], "swarmtopo.report/v1");
     assert_eq!(report["verdict"]["topology"], "star");
     assert_eq!(report["evaluation"]["verdict_correct"], true);
-    let used = labeled_file(&out);
-    assert_eq!(used.tracks.len(), 9);
+    assert_eq!(labeled_file(&out).tracks.len(), 9);
 }
 
 #[test]
 fn analyze_tracks_unlabeled_detections() {
     let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("sim");
-    simulate_ok(
-        &dir,
-        &[
-            "--unlabeled",
-            "--topology",
-            "line",
-            "--drones",
-            "6",
-            "--duration",
-            "150",
-            "--seed",
-            "2",
-        ],
-    );
-    let tracks = dir.join("tracks.csv");
-    let truth = dir.join("truth.json");
     let out = tmp.path().join("tracked.csv");
-    let o = swarmtopo(&[
-        "analyze",
-        tracks.to_str().unwrap(),
-        "--json",
-        "--truth",
-        truth.to_str().unwrap(),
-        "--tracks-out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let sim = [
+        "--unlabeled",
+        "--topology",
+        "line",
+        "--drones",
+        "6",
+        "--duration",
+        "150",
+        "--seed",
+        "2",
+    ];
+    let json = analyze_simulated(
+        tmp.path(),
+        &sim,
+        &["--json", "--tracks-out", out.to_str().unwrap()],
+    );
+    let report: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert!(report["notes"].to_string().contains("the tracker formed"));
     assert_eq!(report["verdict"]["topology"], "line");
-    let t = labeled_file(&out);
-    assert_eq!(t.tracks.len(), 6);
+    assert_eq!(labeled_file(&out).tracks.len(), 6);
 }
 
 #[test]
