@@ -2,14 +2,15 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::{Context as _, bail};
+use anyhow::Context as _;
 use clap::Args;
+use swarmtopo_pipeline::analysis::AnalysisError;
 use swarmtopo_pipeline::evaluate::evaluate;
 use swarmtopo_pipeline::smooth::{Boundary, Ccma, Kernel, ccma};
 use swarmtopo_pipeline::track::tracks_from_input;
-use swarmtopo_pipeline::tracks::{ParseLimits, parse_tracks, tracks_to_csv};
+use swarmtopo_pipeline::tracks::{ParseLimits, TrackParseError, parse_tracks, tracks_to_csv};
 use swarmtopo_pipeline::{Params, Report, TrackInput, Tracks, Truth, analyze};
 
 /// Settings of `swarmtopo analyze`.
@@ -32,25 +33,86 @@ pub struct AnalyzeArgs {
     pub params: Vec<String>,
 }
 
-/// Reads and parses a track file; rows without ids go through the tracker.
+/// Why a recording gave no report.
+#[derive(Debug, thiserror::Error)]
+pub enum InputError {
+    /// A stereo clip archive: this build has no vision front end.
+    #[error(
+        "stereo clip archives are not supported by this build yet; give a track file (CSV or NDJSON)"
+    )]
+    Archive,
+    /// The track file is malformed (the error names the line and field).
+    #[error(transparent)]
+    Parse(#[from] TrackParseError),
+    /// The analysis stopped.
+    #[error(transparent)]
+    Analysis(#[from] AnalysisError),
+}
+
+/// Whether `bytes` start like a zip, gzip or tar archive.
+pub fn is_archive(bytes: &[u8]) -> bool {
+    bytes.starts_with(b"PK\x03\x04")
+        || bytes.starts_with(b"\x1f\x8b")
+        || bytes.get(257..262) == Some(b"ustar")
+}
+
+/// Parses a track file; rows without ids go through the tracker. Also says whether they did.
+///
+/// # Errors
+/// A malformed file (with the line and field), or a stereo archive.
+pub fn tracks_from_bytes(bytes: &[u8], params: &Params) -> Result<(Tracks, bool), InputError> {
+    if is_archive(bytes) {
+        return Err(InputError::Archive);
+    }
+    let input = parse_tracks(bytes, ParseLimits::default())?;
+    let tracked = matches!(input, TrackInput::Unlabeled(_));
+    Ok((tracks_from_input(input, params), tracked))
+}
+
+/// The whole analysis of a recording's bytes, as `swarmtopo analyze` and the server's workers
+/// run it: parse (and track), analyse, evaluate against `truth` when given. `progress(stage,
+/// fraction)` is called as each stage starts; `cancel` is checked between stages.
+///
+/// # Errors
+/// Malformed input, or the analysis stopped (cancelled, or no drones).
+pub fn report_from_bytes(
+    bytes: &[u8],
+    params: &Params,
+    truth: Option<&Truth>,
+    progress: &mut dyn FnMut(&'static str, f64),
+    cancel: &AtomicBool,
+) -> Result<(Report, Tracks), InputError> {
+    progress("parse", 0.0);
+    let (tracks, tracked) = tracks_from_bytes(bytes, params)?;
+    if cancel.load(Ordering::Relaxed) {
+        return Err(AnalysisError::Cancelled("resample").into());
+    }
+    let mut report = analyze(
+        &tracks,
+        params,
+        &mut |stage, f| progress(stage.name(), 0.1 + 0.9 * f),
+        cancel,
+    )?;
+    if tracked {
+        report.notes.push(format!(
+            "the rows carry no drone ids: the tracker formed {} tracks",
+            tracks.tracks.len()
+        ));
+    }
+    if let Some(truth) = truth {
+        let (t0, t1) = tracks.time_span().unwrap_or((0.0, 0.0));
+        report.evaluation = Some(evaluate(&report.findings(), truth, t0, t1));
+    }
+    Ok((report, tracks))
+}
+
+/// Reads and parses a track file (see [`tracks_from_bytes`]).
 ///
 /// # Errors
 /// An unreadable file, a malformed one (with the line and field), or a stereo archive.
 pub fn read_tracks(path: &Path, params: &Params) -> anyhow::Result<(Tracks, bool)> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    if bytes.starts_with(b"PK\x03\x04")
-        || bytes.starts_with(b"\x1f\x8b")
-        || bytes.get(257..262) == Some(b"ustar")
-    {
-        bail!(
-            "{}: stereo clip archives are not supported by this build yet; give a track file (CSV or NDJSON)",
-            path.display()
-        );
-    }
-    let input =
-        parse_tracks(&bytes, ParseLimits::default()).with_context(|| path.display().to_string())?;
-    let tracked = matches!(input, TrackInput::Unlabeled(_));
-    Ok((tracks_from_input(input, params), tracked))
+    tracks_from_bytes(&bytes, params).with_context(|| path.display().to_string())
 }
 
 /// The analysis parameters from `--param` pairs.
@@ -81,18 +143,16 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let (tracks, tracked) = read_tracks(&args.input, &params)?;
-    let mut report = analyze(&tracks, &params, &mut |_, _| {}, &AtomicBool::new(false))?;
-    if tracked {
-        report.notes.push(format!(
-            "the rows carry no drone ids: the tracker formed {} tracks",
-            tracks.tracks.len()
-        ));
-    }
-    if let Some(truth) = &truth {
-        let (t0, t1) = tracks.time_span().unwrap_or((0.0, 0.0));
-        report.evaluation = Some(evaluate(&report.findings(), truth, t0, t1));
-    }
+    let bytes =
+        std::fs::read(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
+    let (report, tracks) = report_from_bytes(
+        &bytes,
+        &params,
+        truth.as_ref(),
+        &mut |_, _| {},
+        &AtomicBool::new(false),
+    )
+    .with_context(|| args.input.display().to_string())?;
     if let Some(path) = &args.tracks_out {
         std::fs::write(path, tracks_to_csv(&tracks))
             .with_context(|| format!("writing {}", path.display()))?;

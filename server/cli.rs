@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 use crate::analyze::{AnalyzeArgs, SmoothArgs};
 use crate::experiments::ExperimentsArgs;
+use crate::serve::ServeArgs;
 use crate::simulate::SimulateArgs;
 
 /// Infers the communication topology of a drone swarm from its 3D tracks.
@@ -26,6 +27,8 @@ pub enum Command {
     Smooth(SmoothArgs),
     /// Run the paper's experiments (and harder ones) on simulated swarms and print the table.
     Experiments(ExperimentsArgs),
+    /// Run the analysis server: REST API, job queue and workers, SQLite store.
+    Serve(Box<ServeArgs>),
 }
 
 /// Runs one parsed command line.
@@ -38,5 +41,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Simulate(args) => crate::simulate::run(&args),
         Command::Smooth(args) => crate::analyze::run_smooth(&args),
         Command::Experiments(args) => crate::experiments::run(&args),
+        Command::Serve(args) => crate::serve::run_cli(&args),
     }
 }

@@ -80,19 +80,19 @@ fn episode_usage(episodes: &[Episode], graph: &CommGraph) -> Usage {
             .collect();
         for (x, a) in ids.iter().enumerate() {
             for b in &ids[x + 1..] {
-                if let (Some(a), Some(b)) = (a, b) {
-                    if let Some(&s) = slot.get(&((*a).min(*b), (*a).max(*b))) {
-                        present[e][s] = true;
-                    }
+                if let (Some(a), Some(b)) = (a, b)
+                    && let Some(&s) = slot.get(&((*a).min(*b), (*a).max(*b)))
+                {
+                    present[e][s] = true;
                 }
             }
         }
         for attr in graph.attributions.get(e).into_iter().flatten() {
             let Some(p) = attr.parent else { continue };
-            if let (Some(a), Some(b)) = (ids[p], ids[attr.child]) {
-                if let Some(&s) = slot.get(&(a.min(b), a.max(b))) {
-                    used[e][s] += attr.confidence;
-                }
+            if let (Some(a), Some(b)) = (ids[p], ids[attr.child])
+                && let Some(&s) = slot.get(&(a.min(b), a.max(b)))
+            {
+                used[e][s] += attr.confidence;
             }
         }
     }

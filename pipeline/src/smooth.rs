@@ -366,12 +366,12 @@ pub fn ccma(points: &[P3], p: &Ccma) -> Result<Vec<P3>, SmoothError> {
         return Err(SmoothError::Invalid("w_ma must be at least 1".into()));
     }
     for k in [p.kernel_ma, p.kernel_cc] {
-        if let Kernel::Normal { rho } = k {
-            if !(rho > 0.0 && rho < 1.0) {
-                return Err(SmoothError::Invalid(format!(
-                    "rho = {rho} must be in (0, 1)"
-                )));
-            }
+        if let Kernel::Normal { rho } = k
+            && !(rho > 0.0 && rho < 1.0)
+        {
+            return Err(SmoothError::Invalid(format!(
+                "rho = {rho} must be in (0, 1)"
+            )));
         }
     }
     let n = points.len();

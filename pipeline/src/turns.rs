@@ -167,12 +167,13 @@ fn turns_in_segment(
         }
         // Parabolic refinement of the peak between samples.
         let mut offset = 0.0;
-        if k > 0 && k + 1 < angles.len() {
-            if let (Some(a), Some(c)) = (angles[k - 1], angles[k + 1]) {
-                let denom = a - 2.0 * peak + c;
-                if denom < 0.0 {
-                    offset = (0.5 * (a - c) / denom).clamp(-0.5, 0.5);
-                }
+        if k > 0
+            && k + 1 < angles.len()
+            && let (Some(a), Some(c)) = (angles[k - 1], angles[k + 1])
+        {
+            let denom = a - 2.0 * peak + c;
+            if denom < 0.0 {
+                offset = (0.5 * (a - c) / denom).clamp(-0.5, 0.5);
             }
         }
         out.push(TurnEvent {

@@ -1,0 +1,174 @@
+//! The server's one API error, mapped to HTTP status codes in one place and sent as RFC 9457
+//! `application/problem+json`. Internal errors are logged with their cause; the client sees
+//! only that something went wrong on the server's side.
+
+use axum::extract::multipart::MultipartError;
+use axum::extract::rejection::{JsonRejection, PathRejection, QueryRejection};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+use utoipa::ToSchema;
+
+use crate::store::StoreError;
+
+/// Everything a request can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    /// The request is malformed (a bad query parameter, a broken multipart body).
+    #[error("{0}")]
+    BadRequest(String),
+    /// No bearer token, or the wrong one.
+    #[error("this route needs `Authorization: Bearer <token>` with the {0} token")]
+    Unauthorized(&'static str),
+    /// No such resource.
+    #[error("{0}")]
+    NotFound(String),
+    /// The route exists but not with this method.
+    #[error("method not allowed on this route")]
+    MethodNotAllowed,
+    /// The resource's state forbids it (a report of an unfinished job, deleting a running one).
+    #[error("{0}")]
+    Conflict(String),
+    /// The body is over the limit, in bytes.
+    #[error("the body is larger than the limit of {0} bytes")]
+    TooLarge(u64),
+    /// The body's media type is not one this route takes.
+    #[error("{0}")]
+    UnsupportedMedia(String),
+    /// The body is well-formed but its content is wrong (names what and where).
+    #[error("{0}")]
+    Invalid(String),
+    /// Too many jobs are waiting; retry after this many seconds.
+    #[error("the job queue is full; retry in {0} s")]
+    QueueFull(u64),
+    /// The server cannot serve now (the database does not answer, or it is shutting down).
+    #[error("{0}")]
+    Unavailable(String),
+    /// A fault on the server's side; the cause is logged, not sent.
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+/// The RFC 9457 body.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct Problem {
+    /// A URI naming the kind of problem, e.g. `urn:swarmtopo:problem:queue-full`.
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// The kind, in words.
+    pub title: String,
+    /// The HTTP status.
+    pub status: u16,
+    /// This occurrence, in words: what is wrong and where.
+    pub detail: String,
+}
+
+impl ApiError {
+    /// The HTTP status and the problem's short name.
+    pub fn status_code(&self) -> (StatusCode, &'static str) {
+        match self {
+            ApiError::BadRequest(_) => (StatusCode::BAD_REQUEST, "bad-request"),
+            ApiError::Unauthorized(_) => (StatusCode::UNAUTHORIZED, "unauthorized"),
+            ApiError::NotFound(_) => (StatusCode::NOT_FOUND, "not-found"),
+            ApiError::MethodNotAllowed => (StatusCode::METHOD_NOT_ALLOWED, "method-not-allowed"),
+            ApiError::Conflict(_) => (StatusCode::CONFLICT, "conflict"),
+            ApiError::TooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "too-large"),
+            ApiError::UnsupportedMedia(_) => {
+                (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported-media-type")
+            }
+            ApiError::Invalid(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid"),
+            ApiError::QueueFull(_) => (StatusCode::TOO_MANY_REQUESTS, "queue-full"),
+            ApiError::Unavailable(_) => (StatusCode::SERVICE_UNAVAILABLE, "unavailable"),
+            ApiError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
+        }
+    }
+
+    /// The problem body the client sees.
+    pub fn problem(&self) -> Problem {
+        let (status, slug) = self.status_code();
+        let detail = match self {
+            ApiError::Internal(_) => "the server failed; the cause is in its log".to_string(),
+            other => other.to_string(),
+        };
+        Problem {
+            kind: format!("urn:swarmtopo:problem:{slug}"),
+            title: status.canonical_reason().unwrap_or("error").to_string(),
+            status: status.as_u16(),
+            detail,
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        if let ApiError::Internal(cause) = &self {
+            tracing::error!(%cause, "request failed");
+        }
+        let (status, _) = self.status_code();
+        let body = serde_json::to_vec(&self.problem()).unwrap_or_default();
+        let mut response = (status, body).into_response();
+        let headers = response.headers_mut();
+        headers.insert(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/problem+json"),
+        );
+        match &self {
+            ApiError::QueueFull(secs) => {
+                headers.insert(header::RETRY_AFTER, HeaderValue::from(*secs));
+            }
+            ApiError::Unauthorized(_) => {
+                headers.insert(
+                    header::WWW_AUTHENTICATE,
+                    HeaderValue::from_static("Bearer realm=\"swarmtopo\""),
+                );
+            }
+            _ => {}
+        }
+        response
+    }
+}
+
+impl From<StoreError> for ApiError {
+    fn from(e: StoreError) -> Self {
+        ApiError::Internal(e.to_string())
+    }
+}
+
+impl From<JsonRejection> for ApiError {
+    fn from(e: JsonRejection) -> Self {
+        match e {
+            JsonRejection::MissingJsonContentType(_) => ApiError::UnsupportedMedia(
+                "send the body as application/json (or multipart/form-data with a file)"
+                    .to_string(),
+            ),
+            JsonRejection::JsonSyntaxError(e) => {
+                ApiError::BadRequest(format!("JSON: {}", e.body_text()))
+            }
+            JsonRejection::JsonDataError(e) => {
+                ApiError::Invalid(format!("JSON: {}", e.body_text()))
+            }
+            JsonRejection::BytesRejection(_) => {
+                ApiError::BadRequest("the body could not be read (too large?)".to_string())
+            }
+            other => ApiError::BadRequest(other.body_text()),
+        }
+    }
+}
+
+impl From<QueryRejection> for ApiError {
+    fn from(e: QueryRejection) -> Self {
+        ApiError::BadRequest(format!("query string: {}", e.body_text()))
+    }
+}
+
+impl From<PathRejection> for ApiError {
+    fn from(e: PathRejection) -> Self {
+        ApiError::BadRequest(format!("path: {}", e.body_text()))
+    }
+}
+
+impl From<MultipartError> for ApiError {
+    fn from(e: MultipartError) -> Self {
+        ApiError::BadRequest(format!("multipart body: {}", e.body_text()))
+    }
+}

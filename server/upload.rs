@@ -1,0 +1,215 @@
+//! Uploads: a body streamed to a temporary file in the data dir with a running SHA-256 and a
+//! size cap, checked, then moved to `recordings/<sha256>` and recorded. Nothing is stored
+//! unless the whole body arrived and passed the checks.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use axum::body::Bytes;
+use futures_util::{Stream, StreamExt as _};
+use sha2::{Digest as _, Sha256};
+use swarmtopo_pipeline::tracks::{ParseLimits, parse_tracks};
+
+use crate::analyze::is_archive;
+use crate::error::ApiError;
+use crate::model::Recording;
+use crate::store::{NewRecording, Store, hex, new_id};
+
+/// An upload on disk, removed when dropped unless it was moved into the store.
+#[derive(Debug)]
+pub struct TempUpload {
+    path: PathBuf,
+    /// SHA-256 of the content, hex.
+    pub sha256: String,
+    /// Size in bytes.
+    pub bytes: u64,
+}
+
+impl Drop for TempUpload {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// What a recording's bytes are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// CSV track file.
+    Csv,
+    /// NDJSON track file.
+    Ndjson,
+    /// Stereo clip archives.
+    Zip,
+    /// A tar archive.
+    Tar,
+    /// A gzip-compressed tar archive.
+    Gzip,
+}
+
+impl Format {
+    /// The format a media type names; `None` for a type that names none (octet-stream, or no
+    /// Content-Type at all: the bytes then decide).
+    ///
+    /// # Errors
+    /// A media type that is none of the accepted ones.
+    pub fn from_media_type(media: &str) -> Result<Option<Format>, ApiError> {
+        let essence = media
+            .split(';')
+            .next()
+            .unwrap_or("")
+            .trim()
+            .to_ascii_lowercase();
+        Ok(Some(match essence.as_str() {
+            "text/csv" => Format::Csv,
+            "application/x-ndjson" | "application/ndjson" | "application/jsonl" => Format::Ndjson,
+            "application/zip" => Format::Zip,
+            "application/x-tar" => Format::Tar,
+            "application/gzip" | "application/x-gzip" => Format::Gzip,
+            "" | "application/octet-stream" => return Ok(None),
+            other => {
+                return Err(ApiError::UnsupportedMedia(format!(
+                    "Content-Type {other} is not a recording; send text/csv or application/x-ndjson \
+                     (tracks), or application/zip, application/x-tar or application/gzip (stereo clips)"
+                )));
+            }
+        }))
+    }
+
+    /// The format the bytes look like.
+    pub fn sniff(head: &[u8]) -> Format {
+        if head.starts_with(b"PK\x03\x04") {
+            Format::Zip
+        } else if head.starts_with(b"\x1f\x8b") {
+            Format::Gzip
+        } else if head.get(257..262) == Some(b"ustar") {
+            Format::Tar
+        } else if head.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'{') {
+            Format::Ndjson
+        } else {
+            Format::Csv
+        }
+    }
+
+    /// The stored name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Format::Csv => "csv",
+            Format::Ndjson => "ndjson",
+            Format::Zip => "zip",
+            Format::Tar => "tar",
+            Format::Gzip => "gzip",
+        }
+    }
+
+    /// `tracks` or `stereo`.
+    pub fn kind(self) -> &'static str {
+        match self {
+            Format::Csv | Format::Ndjson => "tracks",
+            Format::Zip | Format::Tar | Format::Gzip => "stereo",
+        }
+    }
+}
+
+/// Streams `body` into a temporary file under `tmp`, hashing as it goes; refuses past `limit`
+/// bytes (the partial file is removed).
+///
+/// # Errors
+/// [`ApiError::TooLarge`] past the limit, [`ApiError::BadRequest`] when the body breaks off,
+/// [`ApiError::Internal`] when the disk fails.
+pub async fn save_stream<S, E>(mut body: S, tmp: &Path, limit: u64) -> Result<TempUpload, ApiError>
+where
+    S: Stream<Item = Result<Bytes, E>> + Unpin,
+    E: std::fmt::Display,
+{
+    let path = tmp.join(new_id("upload"));
+    let file = std::fs::File::create(&path)
+        .map_err(|e| ApiError::Internal(format!("{}: {e}", path.display())))?;
+    let mut upload = TempUpload {
+        path,
+        sha256: String::new(),
+        bytes: 0,
+    };
+    let mut out = std::io::BufWriter::with_capacity(1 << 20, file);
+    let mut hasher = Sha256::new();
+    while let Some(chunk) = body.next().await {
+        let chunk = chunk.map_err(|e| ApiError::BadRequest(format!("reading the body: {e}")))?;
+        upload.bytes += chunk.len() as u64;
+        if upload.bytes > limit {
+            return Err(ApiError::TooLarge(limit));
+        }
+        hasher.update(&chunk);
+        out.write_all(&chunk)
+            .map_err(|e| ApiError::Internal(format!("{}: {e}", upload.path.display())))?;
+    }
+    let file = out
+        .into_inner()
+        .map_err(|e| ApiError::Internal(format!("{}: {e}", upload.path.display())))?;
+    file.sync_all()
+        .map_err(|e| ApiError::Internal(format!("{}: {e}", upload.path.display())))?;
+    upload.sha256 = hex(&hasher.finalize());
+    Ok(upload)
+}
+
+/// Checks an upload and stores it as a recording: `true` when it is new. Track files must parse
+/// (the error names the line and field); stereo clips are refused by this build.
+///
+/// # Errors
+/// [`ApiError::Invalid`] for an empty or malformed track file, [`ApiError::UnsupportedMedia`]
+/// for a stereo clip, [`ApiError::Internal`] when the disk or database fails.
+pub async fn store_upload(
+    store: &Store,
+    upload: TempUpload,
+    declared: Option<Format>,
+) -> Result<(Recording, bool), ApiError> {
+    if upload.bytes == 0 {
+        return Err(ApiError::Invalid("the recording is empty".to_string()));
+    }
+    let path = upload.path.clone();
+    let checked = tokio::task::spawn_blocking(move || -> Result<Format, ApiError> {
+        let bytes = std::fs::read(&path)
+            .map_err(|e| ApiError::Internal(format!("{}: {e}", path.display())))?;
+        let sniffed = Format::sniff(&bytes[..bytes.len().min(512)]);
+        let format = match declared {
+            Some(f) if f.kind() == "tracks" && is_archive(&bytes) => {
+                return Err(ApiError::Invalid(format!(
+                    "the body is a {} archive, not the {} track file its Content-Type says",
+                    sniffed.as_str(),
+                    f.as_str()
+                )));
+            }
+            Some(f) => f,
+            None => sniffed,
+        };
+        if format.kind() == "stereo" {
+            return Err(ApiError::UnsupportedMedia(
+                "stereo clip archives are not supported by this build yet; upload a track file \
+                 (text/csv or application/x-ndjson)"
+                    .to_string(),
+            ));
+        }
+        parse_tracks(&bytes, ParseLimits::default())
+            .map_err(|e| ApiError::Invalid(format!("track file: {e}")))?;
+        Ok(format)
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("checking an upload: {e}")))??;
+    let target = store.recording_path(&upload.sha256);
+    if !target.exists() {
+        std::fs::rename(&upload.path, &target)
+            .map_err(|e| ApiError::Internal(format!("{}: {e}", target.display())))?;
+        if let Some(dir) = target.parent() {
+            std::fs::File::open(dir)
+                .and_then(|d| d.sync_all())
+                .map_err(|e| ApiError::Internal(format!("{}: {e}", dir.display())))?;
+        }
+    }
+    let stored = store
+        .insert_recording(&NewRecording {
+            sha256: upload.sha256.clone(),
+            kind: checked.kind(),
+            format: checked.as_str(),
+            bytes: upload.bytes as i64,
+        })
+        .await?;
+    Ok(stored)
+}
