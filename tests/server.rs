@@ -998,3 +998,73 @@ async fn the_openapi_document_lists_every_route() {
     assert!(doc["components"]["securitySchemes"]["bearer"].is_object());
     server.stop().await;
 }
+
+/// The shell blocks of the README's server walk-through, as written.
+fn readme_curl_blocks() -> Vec<String> {
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+    let from = readme
+        .find("With the server running")
+        .expect("the walk-through");
+    let mut blocks = Vec::new();
+    let mut rest = &readme[from..];
+    for _ in 0..2 {
+        let start = rest.find("```sh\n").expect("a shell block") + 6;
+        let end = start + rest[start..].find("```").unwrap();
+        blocks.push(rest[start..end].to_string());
+        rest = &rest[end + 3..];
+    }
+    blocks
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_readme_curl_sequence_works_as_written() {
+    let dir = TempDir::new().unwrap();
+    let sim = dir.path().join("sim-out");
+    let o = Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
+        .args(["simulate", "--duration", "60", "--rate", "10", "--out"])
+        .arg(&sim)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let server = Server::start(&dir.path().join("data"), &["--workers", "1"]).await;
+    for (n, block) in readme_curl_blocks().into_iter().enumerate() {
+        let script = block.replace("http://127.0.0.1:8080", &server.base);
+        let cwd = dir.path().to_path_buf();
+        let out = tokio::task::spawn_blocking(move || {
+            Command::new("bash")
+                .args(["-euo", "pipefail", "-c", &script])
+                .current_dir(cwd)
+                .output()
+                .expect("bash and curl")
+        })
+        .await
+        .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "block {n}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        if n == 0 {
+            assert!(
+                stdout.contains("\"schema\": \"swarmtopo.report/v1\""),
+                "{stdout}"
+            );
+        } else {
+            let job: Value = serde_json::from_str(&stdout).unwrap();
+            assert_eq!(job["params"], json!({"tau": 0.5}));
+            assert_eq!(job["has_truth"], true);
+            let done = server.wait_job(job["id"].as_str().unwrap(), is_final).await;
+            assert_eq!(done["state"], "succeeded", "{done}");
+            let report = server
+                .json(&format!("/v1/jobs/{}/report", job["id"].as_str().unwrap()))
+                .await;
+            assert!(
+                report["evaluation"]["verdict_correct"].is_boolean(),
+                "{report}"
+            );
+        }
+    }
+    server.stop().await;
+}
