@@ -412,7 +412,7 @@ async fn cancel_stops_queued_jobs_at_once_and_running_ones_at_a_stage_boundary()
 
     let server = Server::start(&data, &["--workers", "1"]).await;
     let slow = server
-        .submit_ok(json!({"recording_id": rec["id"], "params": slow_params(2.5)}))
+        .submit_ok(json!({"recording_id": rec["id"], "params": slow_params(3.0)}))
         .await;
     let id = slow["id"].as_str().unwrap();
     server.wait_job(id, |j| j["stage"] == "smooth").await;
@@ -1066,5 +1066,22 @@ async fn the_readme_curl_sequence_works_as_written() {
             );
         }
     }
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn http1_and_http2_share_the_port() {
+    let dir = TempDir::new().unwrap();
+    let server = Server::start(&dir.path().join("data"), &["--workers", "0"]).await;
+    let h2 = reqwest::Client::builder()
+        .http2_prior_knowledge()
+        .build()
+        .unwrap();
+    let r = h2.get(server.url("/v1/jobs")).send().await.unwrap();
+    assert_eq!(r.version(), reqwest::Version::HTTP_2);
+    assert_eq!(r.status(), StatusCode::OK);
+    let r = server.get("/v1/jobs").await;
+    assert_eq!(r.version(), reqwest::Version::HTTP_11);
+    assert_eq!(r.status(), StatusCode::OK);
     server.stop().await;
 }
