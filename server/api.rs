@@ -28,7 +28,7 @@ use crate::error::{ApiError, Problem};
 use crate::metrics::Metrics;
 use crate::model::{Job, JobState, Page, Recording};
 use crate::store::{Deleted, JobFilter, NewJob, Stats, Store, StoredTurn, Submitted, hex};
-use crate::upload::{Format, TempUpload, save_stream, store_upload};
+use crate::upload::{Format, TempUpload, drain_body, save_stream, store_upload};
 use crate::worker::params_from_json;
 
 /// Largest JSON body accepted (a job submission with its truth.json).
@@ -218,6 +218,7 @@ async fn require_write(
     if let Some(token) = &app.settings.write_token
         && !bearer_matches(request.headers(), &[token])
     {
+        drain_body(request.into_body()).await;
         return Err(ApiError::Unauthorized("write"));
     }
     Ok(next.run(request).await)
@@ -232,6 +233,7 @@ async fn require_read(
         let mut accepted = vec![token.as_str()];
         accepted.extend(app.settings.write_token.as_deref());
         if !bearer_matches(request.headers(), &accepted) {
+            drain_body(request.into_body()).await;
             return Err(ApiError::Unauthorized("read"));
         }
     }
@@ -398,7 +400,13 @@ async fn upload_recording(
         form.file
             .ok_or_else(|| ApiError::BadRequest("multipart body: no file part".to_string()))?
     } else {
-        let format = Format::from_media_type(&media)?;
+        let format = match Format::from_media_type(&media) {
+            Ok(f) => f,
+            Err(e) => {
+                drain_body(request.into_body()).await;
+                return Err(e);
+            }
+        };
         let upload = save_stream(
             request.into_body().into_data_stream(),
             &app.store.tmp_dir(),
@@ -480,6 +488,7 @@ async fn submit_job(State(app): State<AppState>, request: Request) -> Result<Res
         return result;
     }
     if !media.starts_with("application/json") {
+        drain_body(request.into_body()).await;
         return Err(ApiError::UnsupportedMedia(
             "send application/json naming a recording, or multipart/form-data with a file part"
                 .to_string(),

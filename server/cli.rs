@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 use crate::analyze::{AnalyzeArgs, SmoothArgs};
+use crate::backup::BackupArgs;
 use crate::experiments::ExperimentsArgs;
 use crate::serve::ServeArgs;
 use crate::simulate::SimulateArgs;
@@ -29,6 +30,8 @@ pub enum Command {
     Experiments(ExperimentsArgs),
     /// Run the analysis server: REST API, job queue and workers, SQLite store.
     Serve(Box<ServeArgs>),
+    /// Copy a data dir (database and recordings) consistently, while the server runs.
+    Backup(BackupArgs),
 }
 
 /// Runs one parsed command line.
@@ -42,5 +45,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Smooth(args) => crate::analyze::run_smooth(&args),
         Command::Experiments(args) => crate::experiments::run(&args),
         Command::Serve(args) => crate::serve::run_cli(&args),
+        Command::Backup(args) => crate::backup::run(&args),
     }
 }

@@ -7,6 +7,7 @@
 
 pub mod analyze;
 pub mod api;
+pub mod backup;
 pub mod cli;
 pub mod clock;
 pub mod error;

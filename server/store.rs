@@ -318,6 +318,68 @@ impl Store {
         })
     }
 
+    /// Opens the database of an existing data dir as it is: no folder is made and no migration
+    /// runs (for `swarmtopo backup`, which may run beside a live server).
+    ///
+    /// # Errors
+    /// There is no database there, or it cannot be opened.
+    pub async fn open_existing(dir: &Path) -> StoreResult<Store> {
+        let path = dir.join("swarmtopo.db");
+        if !path.is_file() {
+            return Err(StoreError::Io {
+                source: std::io::Error::new(std::io::ErrorKind::NotFound, "no database here"),
+                path,
+            });
+        }
+        let options = SqliteConnectOptions::from_str("sqlite://")?
+            .filename(path)
+            .busy_timeout(BUSY_TIMEOUT)
+            .foreign_keys(true);
+        let pool = SqlitePoolOptions::new()
+            .max_connections(2)
+            .connect_with(options)
+            .await?;
+        Ok(Store {
+            pool,
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// Writes a consistent copy of the database, as of one moment, to `dest` (SQLite's
+    /// `VACUUM INTO`; safe while others read and write).
+    ///
+    /// # Errors
+    /// `dest` exists or cannot be written.
+    pub async fn copy_database_to(&self, dest: &Path) -> StoreResult<()> {
+        sqlx::query("VACUUM INTO ?1")
+            .bind(dest.to_string_lossy().into_owned())
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    /// The content hash of every stored recording.
+    ///
+    /// # Errors
+    /// The database failed.
+    pub async fn recording_hashes(&self) -> StoreResult<Vec<String>> {
+        Ok(
+            sqlx::query_scalar("SELECT sha256 FROM recordings ORDER BY sha256")
+                .fetch_all(&self.pool)
+                .await?,
+        )
+    }
+
+    /// Number of jobs.
+    ///
+    /// # Errors
+    /// The database failed.
+    pub async fn job_count(&self) -> StoreResult<i64> {
+        Ok(sqlx::query_scalar("SELECT count(*) FROM jobs")
+            .fetch_one(&self.pool)
+            .await?)
+    }
+
     /// The data dir.
     pub fn dir(&self) -> &Path {
         &self.dir

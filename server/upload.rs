@@ -135,6 +135,7 @@ where
         let chunk = chunk.map_err(|e| ApiError::BadRequest(format!("reading the body: {e}")))?;
         upload.bytes += chunk.len() as u64;
         if upload.bytes > limit {
+            drain(&mut body, upload.bytes).await;
             return Err(ApiError::TooLarge(limit));
         }
         hasher.update(&chunk);
@@ -148,6 +149,35 @@ where
         .map_err(|e| ApiError::Internal(format!("{}: {e}", upload.path.display())))?;
     upload.sha256 = hex(&hasher.finalize());
     Ok(upload)
+}
+
+/// How much of a body past the limit is still read (and dropped) before the 413 goes out, so a
+/// client that overshoots a little gets the answer instead of a connection reset.
+const DRAIN_BYTES: u64 = 4 << 20;
+
+/// How long that may take.
+const DRAIN_FOR: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Reads and drops up to [`DRAIN_BYTES`] of a body that is refused, so that the client, still
+/// sending, reads the refusal instead of a connection reset.
+pub async fn drain_body(body: axum::body::Body) {
+    drain(&mut body.into_data_stream(), 0).await;
+}
+
+async fn drain<S, E>(body: &mut S, mut read: u64)
+where
+    S: Stream<Item = Result<Bytes, E>> + Unpin,
+{
+    let stop_at = read + DRAIN_BYTES;
+    let _ = tokio::time::timeout(DRAIN_FOR, async {
+        while let Some(Ok(chunk)) = body.next().await {
+            read += chunk.len() as u64;
+            if read > stop_at {
+                return;
+            }
+        }
+    })
+    .await;
 }
 
 /// Checks an upload and stores it as a recording: `true` when it is new. Track files must parse

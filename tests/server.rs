@@ -2,210 +2,15 @@
 //! temp dir, driven over HTTP. Most tests run the server in-process through `serve::run`; the
 //! crash test runs the binary and kills it.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+mod common;
 
-use clap::Parser as _;
+use std::process::Command;
+
+use common::*;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
-use swarmtopo::cli::{Cli, Command as Sub};
-use swarmtopo::serve::ServeArgs;
 use swarmtopo::store::Store;
 use tempfile::TempDir;
-use tokio::sync::oneshot;
-use tokio::task::JoinHandle;
-
-/// Parameters that make a short flight slow to analyse (fine resampling and long smoothing
-/// windows): seconds in the smoothing stage, so a job can be caught running.
-fn slow_params(window_s: f64) -> Value {
-    json!({"resample_hz": 100, "smooth_ma_s": window_s, "smooth_cc_s": window_s})
-}
-
-/// A simulated flight written by the binary: the track file's path.
-fn simulate(dir: &Path, extra: &[&str]) -> PathBuf {
-    let out = dir.join("sim");
-    let mut args = vec!["simulate", "--rate", "10", "--out", out.to_str().unwrap()];
-    if !extra.contains(&"--duration") {
-        args.extend(["--duration", "120"]);
-    }
-    args.extend_from_slice(extra);
-    let o = Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
-        .args(&args)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    out.join("tracks.csv")
-}
-
-fn serve_args(data_dir: &Path, extra: &[&str]) -> ServeArgs {
-    let mut argv = vec![
-        "swarmtopo",
-        "serve",
-        "--data-dir",
-        data_dir.to_str().unwrap(),
-    ];
-    argv.extend_from_slice(extra);
-    match Cli::try_parse_from(argv).unwrap().command {
-        Sub::Serve(args) => *args,
-        other => panic!("{other:?}"),
-    }
-}
-
-/// A server running in this process.
-struct Server {
-    base: String,
-    data: PathBuf,
-    http: reqwest::Client,
-    stop: Option<oneshot::Sender<()>>,
-    task: Option<JoinHandle<anyhow::Result<()>>>,
-}
-
-impl Server {
-    async fn start(data: &Path, extra: &[&str]) -> Server {
-        let args = serve_args(data, extra);
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let base = format!("http://{}", listener.local_addr().unwrap());
-        let (tx, rx) = oneshot::channel();
-        let task = tokio::spawn(async move {
-            swarmtopo::serve::run(&args, listener, async {
-                let _ = rx.await;
-            })
-            .await
-        });
-        let server = Server {
-            base,
-            data: data.to_path_buf(),
-            http: reqwest::Client::new(),
-            stop: Some(tx),
-            task: Some(task),
-        };
-        server.wait_ready().await;
-        server
-    }
-
-    async fn wait_ready(&self) {
-        let deadline = Instant::now() + Duration::from_secs(30);
-        loop {
-            if let Ok(r) = self.http.get(self.url("/readyz")).send().await
-                && r.status() == StatusCode::OK
-            {
-                return;
-            }
-            assert!(Instant::now() < deadline, "the server never became ready");
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    }
-
-    /// Triggers shutdown and waits for `run` to return.
-    async fn stop(mut self) {
-        let _ = self.stop.take().unwrap().send(());
-        self.task.take().unwrap().await.unwrap().unwrap();
-    }
-
-    fn url(&self, path: &str) -> String {
-        format!("{}{path}", self.base)
-    }
-
-    async fn upload(&self, bytes: Vec<u8>, content_type: &str) -> reqwest::Response {
-        self.http
-            .post(self.url("/v1/recordings"))
-            .header("content-type", content_type)
-            .body(bytes)
-            .send()
-            .await
-            .unwrap()
-    }
-
-    async fn upload_ok(&self, path: &Path) -> Value {
-        let r = self.upload(std::fs::read(path).unwrap(), "text/csv").await;
-        assert!(r.status().is_success(), "{:?}", r.text().await);
-        r.json().await.unwrap()
-    }
-
-    async fn submit(&self, body: Value, key: Option<&str>) -> reqwest::Response {
-        let mut req = self.http.post(self.url("/v1/jobs")).json(&body);
-        if let Some(k) = key {
-            req = req.header("idempotency-key", k);
-        }
-        req.send().await.unwrap()
-    }
-
-    async fn submit_ok(&self, body: Value) -> Value {
-        let r = self.submit(body, None).await;
-        assert_eq!(r.status(), StatusCode::ACCEPTED);
-        r.json().await.unwrap()
-    }
-
-    async fn get(&self, path: &str) -> reqwest::Response {
-        self.http.get(self.url(path)).send().await.unwrap()
-    }
-
-    async fn json(&self, path: &str) -> Value {
-        let r = self.get(path).await;
-        assert_eq!(r.status(), StatusCode::OK, "{path}");
-        r.json().await.unwrap()
-    }
-
-    /// Polls a job until `done` holds of it.
-    async fn wait_job(&self, id: &str, done: impl Fn(&Value) -> bool) -> Value {
-        wait_job(&self.http, &self.base, id, done).await
-    }
-}
-
-async fn wait_job(
-    http: &reqwest::Client,
-    base: &str,
-    id: &str,
-    done: impl Fn(&Value) -> bool,
-) -> Value {
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        if let Ok(r) = http.get(format!("{base}/v1/jobs/{id}")).send().await
-            && r.status() == StatusCode::OK
-        {
-            let job: Value = r.json().await.unwrap();
-            if done(&job) {
-                return job;
-            }
-        }
-        assert!(Instant::now() < deadline, "job {id} never got there");
-        tokio::time::sleep(Duration::from_millis(25)).await;
-    }
-}
-
-fn is_final(j: &Value) -> bool {
-    matches!(
-        j["state"].as_str(),
-        Some("succeeded" | "failed" | "cancelled")
-    )
-}
-
-/// Asserts a problem+json answer with this status whose detail contains `needle`.
-async fn assert_problem(r: reqwest::Response, status: StatusCode, needle: &str) -> Value {
-    assert_eq!(r.status(), status, "{needle}");
-    assert_eq!(
-        r.headers()["content-type"],
-        "application/problem+json",
-        "{needle}"
-    );
-    let p: Value = r.json().await.unwrap();
-    assert_eq!(p["status"], status.as_u16());
-    assert!(
-        p["type"]
-            .as_str()
-            .unwrap()
-            .starts_with("urn:swarmtopo:problem:")
-    );
-    assert!(p["title"].is_string());
-    let detail = p["detail"].as_str().unwrap();
-    assert!(detail.contains(needle), "{detail:?} lacks {needle:?}");
-    p
-}
-
-fn files_in(dir: &Path) -> usize {
-    std::fs::read_dir(dir).map_or(0, |d| d.count())
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn upload_submit_poll_report_equals_the_cli() {
@@ -480,39 +285,6 @@ async fn shutdown_puts_a_running_job_back_and_the_next_start_finishes_it() {
     server.stop().await;
 }
 
-/// The binary, started on a free port of 127.0.0.1.
-fn spawn_binary(data: &Path, port: u16, extra: &[&str]) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
-        .args([
-            "serve",
-            "--listen",
-            &format!("127.0.0.1:{port}"),
-            "--data-dir",
-        ])
-        .arg(data)
-        .args(extra)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-async fn wait_http(http: &reqwest::Client, base: &str) {
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while http.get(format!("{base}/readyz")).send().await.is_err() {
-        assert!(Instant::now() < deadline, "the binary never answered");
-        tokio::time::sleep(Duration::from_millis(25)).await;
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_job_whose_process_is_killed_completes_after_restart_without_duplicate_rows() {
     let dir = TempDir::new().unwrap();
@@ -663,6 +435,22 @@ async fn listing_pages_through_every_job_once_and_filters() {
     server.stop().await;
 }
 
+/// Sends raw bytes on a fresh connection and returns everything the server answers.
+async fn raw_request(base: &str, request: &str) -> String {
+    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+    let mut stream = tokio::net::TcpStream::connect(base.trim_start_matches("http://"))
+        .await
+        .unwrap();
+    stream.write_all(request.as_bytes()).await.unwrap();
+    let mut out = Vec::new();
+    let _ = tokio::time::timeout(
+        std::time::Duration::from_secs(10),
+        stream.read_to_end(&mut out),
+    )
+    .await;
+    String::from_utf8_lossy(&out).into_owned()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_input_is_a_problem_and_stores_nothing() {
     let dir = TempDir::new().unwrap();
@@ -712,19 +500,21 @@ async fn malformed_input_is_a_problem_and_stores_nothing() {
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
             "image/png",
         ),
-        (
-            vec![b'1'; 2_000_001],
-            "text/csv",
-            StatusCode::PAYLOAD_TOO_LARGE,
-            "2000000",
-        ),
     ];
     for (body, media, status, needle) in cases {
         assert_problem(server.upload(body, media).await, status, needle).await;
     }
+    // A declared length over the cap is refused before any of the body is read.
+    let declared = raw_request(
+        &server.base,
+        "POST /v1/recordings HTTP/1.1\r\nHost: x\r\nContent-Type: text/csv\r\nContent-Length: 2000001\r\n\r\n",
+    )
+    .await;
+    assert!(declared.starts_with("HTTP/1.1 413"), "{declared}");
+    assert!(declared.contains("application/problem+json") && declared.contains("2000000"));
     // Streamed without a length: the cap holds while reading.
     let chunks =
-        futures_util::stream::iter((0..40).map(|_| Ok::<_, std::io::Error>(vec![b'1'; 100_000])));
+        futures_util::stream::iter((0..21).map(|_| Ok::<_, std::io::Error>(vec![b'1'; 100_000])));
     let streamed = server
         .http
         .post(server.url("/v1/recordings"))
