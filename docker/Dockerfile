@@ -1,6 +1,6 @@
 # swarmtopo serve in a container. Build from the repository root:
 #   docker build -f docker/Dockerfile -t swarmtopo .
-# Run (REST, and gRPC when it lands, share the one port):
+# Run (REST and gRPC share the one port):
 #   docker run -p 8080:8080 -v swarmtopo-data:/data swarmtopo
 # Configuration is by environment variables only: every SWARMTOPO_* of `swarmtopo serve --help`.
 

@@ -60,11 +60,11 @@ pub struct ApiSettings {
 /// What every handler sees.
 #[derive(Debug, Clone)]
 pub struct AppState {
-    store: Store,
-    settings: Arc<ApiSettings>,
+    pub(crate) store: Store,
+    pub(crate) settings: Arc<ApiSettings>,
     wake: Arc<Notify>,
     metrics: Arc<Metrics>,
-    shutdown: watch::Receiver<bool>,
+    pub(crate) shutdown: watch::Receiver<bool>,
 }
 
 #[derive(OpenApi)]
@@ -97,22 +97,30 @@ impl utoipa::Modify for BearerAuth {
     }
 }
 
-/// The whole REST router, with its OpenAPI document served at `/openapi.json`.
-pub fn router(
-    store: Store,
-    settings: ApiSettings,
-    wake: Arc<Notify>,
-    metrics: Arc<Metrics>,
-    shutdown: watch::Receiver<bool>,
-) -> Router {
-    let upload_limit = DefaultBodyLimit::max(settings.max_upload_bytes as usize + (1 << 20));
-    let state = AppState {
-        store,
-        settings: Arc::new(settings),
-        wake,
-        metrics,
-        shutdown,
-    };
+impl AppState {
+    /// The state of every handler, REST and gRPC.
+    pub fn new(
+        store: Store,
+        settings: ApiSettings,
+        wake: Arc<Notify>,
+        metrics: Arc<Metrics>,
+        shutdown: watch::Receiver<bool>,
+    ) -> AppState {
+        AppState {
+            store,
+            settings: Arc::new(settings),
+            wake,
+            metrics,
+            shutdown,
+        }
+    }
+}
+
+/// The whole HTTP surface: the REST routes with their OpenAPI document at `/openapi.json`,
+/// merged with `grpc` (routes that carry their own limits), then the problem+json fallbacks
+/// and request counting over all of it.
+pub fn router(state: AppState, grpc: Router) -> Router {
+    let upload_limit = DefaultBodyLimit::max(state.settings.max_upload_bytes as usize + (1 << 20));
     let uploads = OpenApiRouter::new()
         .routes(routes!(upload_recording))
         .routes(routes!(submit_job))
@@ -139,27 +147,25 @@ pub fn router(
     let open = OpenApiRouter::new()
         .routes(routes!(healthz))
         .routes(routes!(readyz));
-    let (router, doc) = OpenApiRouter::with_openapi(ApiDoc::openapi())
+    let (rest, doc) = OpenApiRouter::with_openapi(ApiDoc::openapi())
         .merge(writes)
         .merge(reads)
         .merge(open)
         .split_for_parts();
     let doc = Arc::new(doc);
-    router
-        .route(
-            "/openapi.json",
-            axum::routing::get(move || {
-                let doc = doc.clone();
-                async move { Json(doc.as_ref().clone()) }
-            }),
-        )
-        .fallback(|| async { ApiError::NotFound("no such route".to_string()) })
-        .method_not_allowed_fallback(|| async { ApiError::MethodNotAllowed })
-        .layer(middleware::from_fn_with_state(
-            state.clone(),
-            count_requests,
-        ))
-        .with_state(state)
+    rest.route(
+        "/openapi.json",
+        axum::routing::get(move || {
+            let doc = doc.clone();
+            async move { Json(doc.as_ref().clone()) }
+        }),
+    )
+    .with_state(state.clone())
+    .merge(grpc)
+    // After the merge, so that an unknown path is a REST 404, not a gRPC status.
+    .fallback(|| async { ApiError::NotFound("no such route".to_string()) })
+    .method_not_allowed_fallback(|| async { ApiError::MethodNotAllowed })
+    .layer(middleware::from_fn_with_state(state, count_requests))
 }
 
 async fn count_requests(State(app): State<AppState>, request: Request, next: Next) -> Response {
@@ -187,14 +193,19 @@ fn digest(token: &str) -> [u8; 32] {
 
 /// Whether the request's bearer token is one of `accepted`, compared in constant time.
 fn bearer_matches(headers: &HeaderMap, accepted: &[&str]) -> bool {
-    let Some(given) = headers
+    let value = headers
         .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| {
-            v.strip_prefix("Bearer ")
-                .or_else(|| v.strip_prefix("bearer "))
-        })
-    else {
+        .and_then(|v| v.to_str().ok());
+    token_accepted(value, accepted)
+}
+
+/// Whether an `Authorization` value (`Bearer <token>`) carries one of `accepted`, compared in
+/// constant time.
+pub(crate) fn token_accepted(value: Option<&str>, accepted: &[&str]) -> bool {
+    let Some(given) = value.and_then(|v| {
+        v.strip_prefix("Bearer ")
+            .or_else(|| v.strip_prefix("bearer "))
+    }) else {
         return false;
     };
     let given = digest(given.trim());
@@ -508,12 +519,12 @@ async fn submit_job(State(app): State<AppState>, request: Request) -> Result<Res
 }
 
 /// Parameters and truth that passed their checks.
-struct Checked {
+pub(crate) struct Checked {
     params: Value,
     truth: Option<String>,
 }
 
-fn check_submission(params: &Value, truth: Option<&str>) -> Result<Checked, ApiError> {
+pub(crate) fn check_submission(params: &Value, truth: Option<&str>) -> Result<Checked, ApiError> {
     params_from_json(params).map_err(ApiError::Invalid)?;
     if let Some(t) = truth {
         Truth::from_json(t.as_bytes()).map_err(|e| ApiError::Invalid(format!("truth: {e}")))?;
@@ -530,6 +541,22 @@ async fn submit(
     checked: Checked,
     key: Option<String>,
 ) -> Result<Response, ApiError> {
+    let job = queue_job(app, recording_id, checked, key).await?;
+    let mut response = (StatusCode::ACCEPTED, Json(&job)).into_response();
+    if let Ok(v) = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)) {
+        response.headers_mut().insert(header::LOCATION, v);
+    }
+    Ok(response)
+}
+
+/// Queues a job for a stored recording with checked parameters, honouring the
+/// Idempotency-Key (REST) or request id (gRPC).
+pub(crate) async fn queue_job(
+    app: &AppState,
+    recording_id: &str,
+    checked: Checked,
+    key: Option<String>,
+) -> Result<Job, ApiError> {
     let request =
         json!({"recording_id": recording_id, "params": checked.params, "truth": checked.truth});
     let hash = hex(&Sha256::digest(request.to_string().as_bytes()));
@@ -563,18 +590,14 @@ async fn submit(
             )));
         }
     };
-    let mut response = (StatusCode::ACCEPTED, Json(&job)).into_response();
-    if let Ok(v) = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)) {
-        response.headers_mut().insert(header::LOCATION, v);
-    }
-    Ok(response)
+    Ok(job)
 }
 
 fn path_id(path: Result<Path<String>, PathRejection>) -> Result<String, ApiError> {
     Ok(path?.0)
 }
 
-async fn existing_job(app: &AppState, id: &str) -> Result<Job, ApiError> {
+pub(crate) async fn existing_job(app: &AppState, id: &str) -> Result<Job, ApiError> {
     app.store
         .job(id)
         .await?
@@ -624,24 +647,24 @@ fn deleted(outcome: Deleted, what: &str, id: &str) -> Result<StatusCode, ApiErro
 }
 
 /// Filters and paging of the job list.
-#[derive(Debug, Clone, Deserialize, IntoParams)]
+#[derive(Debug, Clone, Default, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct ListQuery {
     /// Only jobs in this state.
-    state: Option<String>,
+    pub(crate) state: Option<String>,
     /// Only succeeded jobs with this verdict (`star`, `ring`, `mesh`, `tree`, `line`, `unknown`).
-    topology: Option<String>,
+    pub(crate) topology: Option<String>,
     /// Only jobs created at or after this time (RFC 3339).
-    created_since: Option<String>,
+    pub(crate) created_since: Option<String>,
     /// Only jobs created before this time (RFC 3339).
-    created_until: Option<String>,
+    pub(crate) created_until: Option<String>,
     /// Only jobs of this recording.
-    recording_id: Option<String>,
+    pub(crate) recording_id: Option<String>,
     /// Jobs per page, 1 to 1000 (default 50).
-    page_size: Option<i64>,
+    pub(crate) page_size: Option<i64>,
     /// The `next_page_token` of the previous page.
-    page_token: Option<String>,
+    pub(crate) page_token: Option<String>,
 }
 
 fn time_filter(name: &str, value: Option<&str>) -> Result<Option<i64>, ApiError> {
@@ -666,6 +689,11 @@ async fn list_jobs(
     query: Result<Query<ListQuery>, QueryRejection>,
 ) -> Result<Json<Page<Job>>, ApiError> {
     let Query(q) = query?;
+    Ok(Json(list_page(&app, q).await?))
+}
+
+/// A page of jobs for the filters and paging of `q`, each checked.
+pub(crate) async fn list_page(app: &AppState, q: ListQuery) -> Result<Page<Job>, ApiError> {
     let state = q
         .state
         .as_deref()
@@ -712,7 +740,7 @@ async fn list_jobs(
         created_until_ms: time_filter("created_until", q.created_until.as_deref())?,
         recording_id: q.recording_id,
     };
-    Ok(Json(app.store.list_jobs(&filter, after, page_size).await?))
+    Ok(app.store.list_jobs(&filter, after, page_size).await?)
 }
 
 /// A job: state, stage, progress, and the verdict once succeeded.
@@ -772,7 +800,7 @@ async fn cancel_job(
 }
 
 /// A job that has results, or why it has none.
-async fn finished_job(app: &AppState, id: &str) -> Result<Job, ApiError> {
+pub(crate) async fn finished_job(app: &AppState, id: &str) -> Result<Job, ApiError> {
     let job = existing_job(app, id).await?;
     if job.state != JobState::Succeeded {
         let why = match job.state {

@@ -7,6 +7,7 @@ use crate::backup::BackupArgs;
 use crate::experiments::ExperimentsArgs;
 use crate::serve::ServeArgs;
 use crate::simulate::SimulateArgs;
+use crate::stream::StreamArgs;
 
 /// Infers the communication topology of a drone swarm from its 3D tracks.
 #[derive(Debug, Parser)]
@@ -32,6 +33,9 @@ pub enum Command {
     Serve(Box<ServeArgs>),
     /// Copy a data dir (database and recordings) consistently, while the server runs.
     Backup(BackupArgs),
+    /// Stream a track file to a server over gRPC: submit it and follow the job, or analyse it
+    /// live.
+    Stream(Box<StreamArgs>),
 }
 
 /// Runs one parsed command line.
@@ -46,5 +50,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Experiments(args) => crate::experiments::run(&args),
         Command::Serve(args) => crate::serve::run_cli(&args),
         Command::Backup(args) => crate::backup::run(&args),
+        Command::Stream(args) => crate::stream::run(&args),
     }
 }

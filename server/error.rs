@@ -172,3 +172,25 @@ impl From<MultipartError> for ApiError {
         ApiError::BadRequest(format!("multipart body: {}", e.body_text()))
     }
 }
+
+impl From<ApiError> for tonic::Status {
+    fn from(e: ApiError) -> Self {
+        use tonic::Code;
+        let code = match &e {
+            ApiError::BadRequest(_) | ApiError::Invalid(_) | ApiError::UnsupportedMedia(_) => {
+                Code::InvalidArgument
+            }
+            ApiError::Unauthorized(_) => Code::Unauthenticated,
+            ApiError::NotFound(_) => Code::NotFound,
+            ApiError::MethodNotAllowed => Code::Unimplemented,
+            ApiError::Conflict(_) => Code::FailedPrecondition,
+            ApiError::TooLarge(_) | ApiError::QueueFull(_) => Code::ResourceExhausted,
+            ApiError::Unavailable(_) => Code::Unavailable,
+            ApiError::Internal(cause) => {
+                tracing::error!(%cause, "call failed");
+                Code::Internal
+            }
+        };
+        tonic::Status::new(code, e.problem().detail)
+    }
+}

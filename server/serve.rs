@@ -12,7 +12,7 @@ use clap::Args;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 
-use crate::api::{ApiSettings, router};
+use crate::api::{ApiSettings, AppState, router};
 use crate::metrics::Metrics;
 use crate::store::Store;
 use crate::worker::{self, PoolSettings};
@@ -20,7 +20,7 @@ use crate::worker::{self, PoolSettings};
 /// Settings of `swarmtopo serve`; each is also read from the environment variable named.
 #[derive(Debug, Clone, Args)]
 pub struct ServeArgs {
-    /// Address to listen on, for REST (HTTP/1.1 and HTTP/2).
+    /// Address to listen on, for REST and gRPC (HTTP/1.1 and HTTP/2 on the one port).
     #[arg(long, env = "SWARMTOPO_LISTEN", default_value = "127.0.0.1:8080")]
     pub listen: SocketAddr,
     /// Folder of the database (swarmtopo.db) and the uploaded recordings; created on first
@@ -55,6 +55,9 @@ pub struct ServeArgs {
     /// next stage boundary and put back in the queue.
     #[arg(long, env = "SWARMTOPO_SHUTDOWN_GRACE_SECS", default_value_t = 30.0)]
     pub shutdown_grace_secs: f64,
+    /// Most LiveAnalyze streams at once; more are refused with RESOURCE_EXHAUSTED.
+    #[arg(long, env = "SWARMTOPO_MAX_LIVE_STREAMS", default_value_t = 8)]
+    pub max_live_streams: usize,
     /// Log filter (tracing's env-filter syntax, e.g. `info` or `swarmtopo=debug`).
     #[arg(long, env = "SWARMTOPO_LOG", default_value = "info")]
     pub log: String,
@@ -128,7 +131,7 @@ pub async fn run(
         metrics.clone(),
         stop_rx.clone(),
     );
-    let app = router(
+    let state = AppState::new(
         store.clone(),
         ApiSettings {
             max_upload_bytes: args.max_upload_bytes,
@@ -141,6 +144,10 @@ pub async fn run(
         pool.wake,
         metrics,
         stop_rx.clone(),
+    );
+    let app = router(
+        state.clone(),
+        crate::grpc::routes(state, args.max_live_streams)?,
     );
     tracing::info!(
         addr = %listener.local_addr()?,

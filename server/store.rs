@@ -62,7 +62,11 @@ pub type StoreResult<T> = Result<T, StoreError>;
 pub struct Store {
     pool: SqlitePool,
     dir: PathBuf,
+    changes: tokio::sync::broadcast::Sender<String>,
 }
+
+/// What [`Store::subscribe`] hears when every job may have changed (a rescue).
+pub const ANY_JOB: &str = "*";
 
 /// A recording about to be stored: its bytes are already at [`Store::recording_path`].
 #[derive(Debug, Clone)]
@@ -315,6 +319,7 @@ impl Store {
         Ok(Store {
             pool,
             dir: dir.to_path_buf(),
+            changes: tokio::sync::broadcast::channel(1024).0,
         })
     }
 
@@ -342,6 +347,7 @@ impl Store {
         Ok(Store {
             pool,
             dir: dir.to_path_buf(),
+            changes: tokio::sync::broadcast::channel(1024).0,
         })
     }
 
@@ -378,6 +384,16 @@ impl Store {
         Ok(sqlx::query_scalar("SELECT count(*) FROM jobs")
             .fetch_one(&self.pool)
             .await?)
+    }
+
+    /// The ids of jobs as this process changes them (state, stage, progress), or [`ANY_JOB`].
+    /// Changes made by other processes on the same database are not heard: poll for those.
+    pub fn subscribe(&self) -> tokio::sync::broadcast::Receiver<String> {
+        self.changes.subscribe()
+    }
+
+    fn changed(&self, id: &str) {
+        let _ = self.changes.send(id.to_string());
     }
 
     /// The data dir.
@@ -560,6 +576,7 @@ impl Store {
         }
         let job = job_in(&mut tx, &id).await?;
         tx.commit().await?;
+        self.changed(&id);
         Ok(job.map_or(Submitted::NoRecording, Submitted::Created))
     }
 
@@ -640,6 +657,7 @@ impl Store {
         .bind(rfc3339(now))
         .execute(&self.pool)
         .await?;
+        self.changed(id);
         self.job(id).await
     }
 
@@ -667,6 +685,7 @@ impl Store {
             .execute(&mut *tx)
             .await?;
         tx.commit().await?;
+        self.changed(id);
         Ok(Deleted::Done)
     }
 
@@ -690,6 +709,7 @@ impl Store {
         .await?;
         let Some(row) = row else { return Ok(None) };
         let id: String = row.try_get("id")?;
+        self.changed(&id);
         let recording_id: String = row.try_get("recording_id")?;
         let rec = sqlx::query("SELECT sha256, kind FROM recordings WHERE id = ?1")
             .bind(&recording_id)
@@ -734,6 +754,9 @@ impl Store {
         .bind(progress)
         .fetch_optional(&self.pool)
         .await?;
+        if cancel.is_some() {
+            self.changed(id);
+        }
         Ok(match cancel {
             None => Beat::Lost,
             Some(0) => Beat::Held,
@@ -810,6 +833,7 @@ impl Store {
             }
         }
         tx.commit().await?;
+        self.changed(id);
         Ok(true)
     }
 
@@ -837,6 +861,9 @@ impl Store {
         .bind(rfc3339(now))
         .execute(&self.pool)
         .await?;
+        if done.rows_affected() > 0 {
+            self.changed(ANY_JOB);
+        }
         Ok(done.rows_affected())
     }
 

@@ -223,6 +223,19 @@ pub async fn store_upload(
     })
     .await
     .map_err(|e| ApiError::Internal(format!("checking an upload: {e}")))??;
+    keep_upload(store, upload, checked).await
+}
+
+/// Stores an upload already known to be a valid recording of `format` (written by the server
+/// itself from checked points): moved into `recordings/`, then recorded; `true` when new.
+///
+/// # Errors
+/// [`ApiError::Internal`] when the disk or database fails.
+pub async fn keep_upload(
+    store: &Store,
+    upload: TempUpload,
+    checked: Format,
+) -> Result<(Recording, bool), ApiError> {
     let target = store.recording_path(&upload.sha256);
     if !target.exists() {
         std::fs::rename(&upload.path, &target)

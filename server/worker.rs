@@ -79,7 +79,7 @@ pub fn spawn(
 }
 
 /// Completes once shutdown has begun.
-async fn stopped(shutdown: &mut watch::Receiver<bool>) {
+pub(crate) async fn stopped(shutdown: &mut watch::Receiver<bool>) {
     let _ = shutdown.wait_for(|s| *s).await;
 }
 

@@ -694,18 +694,7 @@ async fn deleting_jobs_and_recordings() {
 async fn tokens_guard_writes_and_reads() {
     let dir = TempDir::new().unwrap();
     let tracks = simulate(dir.path(), &["--duration", "30"]);
-    let server = Server::start(
-        &dir.path().join("data"),
-        &[
-            "--workers",
-            "0",
-            "--write-token",
-            "w-secret",
-            "--read-token",
-            "r-secret",
-        ],
-    )
-    .await;
+    let server = Server::start_with_tokens(&dir.path().join("data")).await;
     let bytes = std::fs::read(&tracks).unwrap();
     let post = |token: Option<&str>| {
         let mut req = server

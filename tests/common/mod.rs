@@ -82,6 +82,13 @@ impl Server {
         server
     }
 
+    /// A server queueing jobs without running them, with the write token `w-secret` and the
+    /// read token `r-secret`.
+    pub async fn start_with_tokens(data: &Path) -> Server {
+        let tokens = ["--write-token", "w-secret", "--read-token", "r-secret"];
+        Server::start(data, &[&["--workers", "0"][..], &tokens].concat()).await
+    }
+
     pub async fn wait_ready(&self) {
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {
