@@ -160,12 +160,33 @@ pub fn router(state: AppState, grpc: Router) -> Router {
             async move { Json(doc.as_ref().clone()) }
         }),
     )
+    .route(
+        "/",
+        axum::routing::get(|| page(PAGE_HTML, "text/html; charset=utf-8")),
+    )
+    .route(
+        "/app.js",
+        axum::routing::get(|| page(PAGE_JS, "text/javascript; charset=utf-8")),
+    )
+    .route(
+        "/app.css",
+        axum::routing::get(|| page(PAGE_CSS, "text/css; charset=utf-8")),
+    )
     .with_state(state.clone())
     .merge(grpc)
     // After the merge, so that an unknown path is a REST 404, not a gRPC status.
     .fallback(|| async { ApiError::NotFound("no such route".to_string()) })
     .method_not_allowed_fallback(|| async { ApiError::MethodNotAllowed })
     .layer(middleware::from_fn_with_state(state, count_requests))
+}
+
+/// The dashboard, embedded in the binary (it asks for a token itself when the API needs one).
+const PAGE_HTML: &str = include_str!("web/index.html");
+const PAGE_JS: &str = include_str!("web/app.js");
+const PAGE_CSS: &str = include_str!("web/app.css");
+
+async fn page(body: &'static str, content_type: &'static str) -> Response {
+    ([(header::CONTENT_TYPE, content_type)], body).into_response()
 }
 
 async fn count_requests(State(app): State<AppState>, request: Request, next: Next) -> Response {

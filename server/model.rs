@@ -103,6 +103,10 @@ pub struct Job {
     /// The report's verdict once succeeded: topology, confidence and every template's score.
     #[schema(value_type = Option<Object>)]
     pub verdict: Option<serde_json::Value>,
+    /// Drones analysed, once succeeded.
+    pub drones: Option<i64>,
+    /// Time from the first to the last observation, seconds, once succeeded.
+    pub duration_s: Option<f64>,
 }
 
 /// A page of a list.

@@ -229,7 +229,8 @@ pub struct StoredTurn {
 }
 
 const JOB_COLUMNS: &str = "id, recording_id, state, stage, progress, attempts, error, params, \
-     truth IS NOT NULL AS has_truth, created_at, started_at, finished_at, verdict";
+     truth IS NOT NULL AS has_truth, created_at, started_at, finished_at, verdict, drones, \
+     duration_s";
 
 fn job_from_row(row: &SqliteRow) -> StoreResult<Job> {
     let id: String = row.try_get("id")?;
@@ -260,6 +261,8 @@ fn job_from_row(row: &SqliteRow) -> StoreResult<Job> {
         started_at: row.try_get("started_at")?,
         finished_at: row.try_get("finished_at")?,
         verdict,
+        drones: row.try_get("drones")?,
+        duration_s: row.try_get("duration_s")?,
         id,
     })
 }
@@ -793,12 +796,15 @@ impl Store {
                 let verdict = serde_json::to_string(&report.verdict).unwrap_or_default();
                 sqlx::query(sqlx::AssertSqlSafe(format!(
                     "UPDATE jobs SET state = 'succeeded', progress = 1, error = NULL, finished_at = ?2,
-                         topology = ?3, verdict = ?4, {done} WHERE id = ?1"
+                         topology = ?3, verdict = ?4, drones = ?5, duration_s = ?6, {done}
+                     WHERE id = ?1"
                 )))
                 .bind(id)
                 .bind(&now)
                 .bind(report.verdict.topology.as_str())
                 .bind(verdict)
+                .bind(report.input.drones as i64)
+                .bind(report.input.duration_s)
                 .execute(&mut *tx)
                 .await?;
             }
