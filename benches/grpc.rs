@@ -1,6 +1,6 @@
 //! gRPC throughput on loopback, the server in this process (port 0, SQLite in a temp dir):
 //! - SubmitTracks: points per second from the first chunk to the queued job (decode, check,
-//!   write the recording, hash, parse it back, store, queue);
+//!   write the recording, hash, store, queue), with points sent as rows and as columns;
 //! - LiveAnalyze: points per second through the sliding-window analysis (a 2-minute window
 //!   analysed every 10 s of swarm time).
 //!
@@ -13,7 +13,7 @@ use std::time::Instant;
 
 use swarmtopo::grpc::pb;
 use swarmtopo::grpc::pb::swarm_topology_client::SwarmTopologyClient;
-use swarmtopo::stream::{BearerToken, points_from_input};
+use swarmtopo::stream::{BearerToken, column_chunks, points_from_input};
 use swarmtopo_sim::{SimConfig, TopologySpec, simulate};
 use tonic::transport::Channel;
 
@@ -59,29 +59,36 @@ fn main() {
             std::thread::available_parallelism().map_or(1, |n| n.get())
         );
 
-        let mut rates = Vec::new();
-        for seed in 1..=3 {
-            let points = flight(50, 300.0, seed);
-            let n = points.len();
-            let stream = chunks(&points);
-            let start = Instant::now();
-            client
-                .submit_tracks(tokio_stream::iter(stream))
-                .await
-                .expect("submit");
-            let secs = start.elapsed().as_secs_f64();
-            rates.push(n as f64 / secs);
-            println!(
-                "SubmitTracks: {n} points (50 drones x 300 s x 30 Hz) in {secs:.3} s: {:.2} million points/s",
-                n as f64 / secs / 1e6
-            );
+        for (form, columns) in [("rows", false), ("columns", true)] {
+            let mut rates = Vec::new();
+            for seed in 1..=3 {
+                // A different flight per run, so no upload is a duplicate of an earlier one.
+                let points = flight(50, 300.0, seed + if columns { 10 } else { 0 });
+                let n = points.len();
+                let stream = if columns {
+                    column_chunks(&points, 20_000)
+                } else {
+                    chunks(&points)
+                };
+                let start = Instant::now();
+                client
+                    .submit_tracks(tokio_stream::iter(stream))
+                    .await
+                    .expect("submit");
+                let secs = start.elapsed().as_secs_f64();
+                rates.push(n as f64 / secs);
+                println!(
+                    "SubmitTracks ({form}): {n} points (50 drones x 300 s x 30 Hz) in {secs:.3} s: {:.2} million points/s",
+                    n as f64 / secs / 1e6
+                );
+            }
+            rates.sort_by(f64::total_cmp);
+            println!("SubmitTracks ({form}) median: {:.2} million points/s", rates[1] / 1e6);
         }
-        rates.sort_by(f64::total_cmp);
-        println!("SubmitTracks median: {:.2} million points/s", rates[1] / 1e6);
 
         let points = flight(9, 1800.0, 7);
         let n = points.len();
-        let mut stream = chunks(&points);
+        let mut stream = column_chunks(&points, 20_000);
         stream[0].window_s = 120.0;
         stream[0].update_every_s = 10.0;
         let start = Instant::now();

@@ -128,8 +128,77 @@ fn invalid(message: String) -> Status {
     Status::invalid_argument(message)
 }
 
+/// One point of a chunk, from its rows or its columns.
+#[derive(Debug, Clone, Copy)]
+struct Pt<'a> {
+    t: f64,
+    id: &'a str,
+    x: f64,
+    y: f64,
+    z: f64,
+}
+
+/// The points of a chunk, rows first, then columns. `names` is the stream's drone table, this
+/// chunk's new names already appended; `first` is the index of the chunk's first point.
+fn chunk_points<'a>(
+    chunk: &'a pb::TrackChunk,
+    names: &'a [String],
+    first: usize,
+) -> Result<Vec<Pt<'a>>, Status> {
+    let mut out: Vec<Pt<'a>> = chunk
+        .points
+        .iter()
+        .map(|p| Pt {
+            t: p.t,
+            id: &p.id,
+            x: p.x,
+            y: p.y,
+            z: p.z,
+        })
+        .collect();
+    if let Some(c) = &chunk.columns {
+        let n = c.t.len();
+        if c.x.len() != n
+            || c.y.len() != n
+            || c.z.len() != n
+            || !(c.drone.is_empty() || c.drone.len() == n)
+        {
+            return Err(invalid(format!(
+                "point {}: columns of unequal length (t {}, x {}, y {}, z {}, drone {})",
+                first + out.len(),
+                n,
+                c.x.len(),
+                c.y.len(),
+                c.z.len(),
+                c.drone.len()
+            )));
+        }
+        out.reserve(n);
+        for i in 0..n {
+            let id = match c.drone.get(i) {
+                None => "",
+                Some(&d) => names.get(d as usize).map(String::as_str).ok_or_else(|| {
+                    invalid(format!(
+                        "point {}: drone index {d} names no drone (the stream has {})",
+                        first + out.len(),
+                        names.len()
+                    ))
+                })?,
+            };
+            out.push(Pt {
+                t: c.t[i],
+                id,
+                x: c.x[i],
+                y: c.y[i],
+                z: c.z[i],
+            });
+        }
+    }
+    Ok(out)
+}
+
 /// Checks one point of a stream; `labeled` is fixed by the first point.
-fn check_point(index: usize, p: &pb::TrackPoint, labeled: &mut Option<bool>) -> Result<(), Status> {
+fn check_point(index: usize, p: Pt<'_>, labeled: &mut Option<bool>) -> Result<(), Status> {
     for (name, v) in [("t", p.t), ("x", p.x), ("y", p.y), ("z", p.z)] {
         if !v.is_finite() {
             return Err(invalid(format!(
@@ -184,14 +253,14 @@ impl CsvRecording {
         }
     }
 
-    fn push(&mut self, p: &pb::TrackPoint) -> Result<(), Status> {
+    fn push(&mut self, p: Pt<'_>) -> Result<(), Status> {
         let index = self.points;
         check_point(index, p, &mut self.labeled)?;
         if !p.id.is_empty() {
-            let drone = match self.drones.get(p.id.as_str()) {
+            let drone = match self.drones.get(p.id) {
                 Some(&d) => d,
                 None => {
-                    self.drones.insert(p.id.clone(), self.times.len());
+                    self.drones.insert(p.id.to_string(), self.times.len());
                     self.times.push((Vec::new(), true));
                     self.times.len() - 1
                 }
@@ -276,6 +345,7 @@ impl SwarmTopology for Grpc {
         let limit = self.app.settings.max_upload_bytes;
         let mut stream = request.into_inner();
         let mut recording = CsvRecording::new();
+        let mut names: Vec<String> = Vec::new();
         let mut chunks = 0usize;
         let mut checked = None;
         let mut request_id = None;
@@ -288,7 +358,10 @@ impl SwarmTopology for Grpc {
                 first_chunk_only(&chunk, chunks)?;
             }
             chunks += 1;
-            for p in &chunk.points {
+            if let Some(c) = &chunk.columns {
+                names.extend(c.drone_names.iter().cloned());
+            }
+            for p in chunk_points(&chunk, &names, recording.points)? {
                 recording.push(p)?;
             }
             if recording.csv.len() as u64 > limit {
@@ -641,6 +714,7 @@ async fn live_session(
     tx: &mpsc::Sender<Result<pb::LiveUpdate, Status>>,
 ) -> Result<(), Status> {
     let mut window: Option<LiveWindow> = None;
+    let mut names: Vec<String> = Vec::new();
     let (mut chunks, mut index) = (0usize, 0usize);
     while let Some(chunk) = stream.message().await? {
         let w = match window.as_mut() {
@@ -686,11 +760,14 @@ async fn live_session(
         };
         chunks += 1;
         let mut labeled = Some(true);
-        for p in &chunk.points {
+        if let Some(c) = &chunk.columns {
+            names.extend(c.drone_names.iter().cloned());
+        }
+        for p in chunk_points(&chunk, &names, index)? {
             check_point(index, p, &mut labeled)
                 .map_err(|s| invalid(format!("{} (LiveAnalyze needs drone ids)", s.message())))?;
             w.push(
-                &p.id,
+                p.id,
                 Point {
                     t: p.t,
                     x: p.x,

@@ -132,6 +132,37 @@ fn points_of(args: &StreamArgs) -> anyhow::Result<Vec<pb::TrackPoint>> {
     Ok(points_from_input(input))
 }
 
+/// Points as stream messages of `per` points each, in columns: drone names go into the table
+/// of the chunk where each first appears.
+pub fn column_chunks(points: &[pb::TrackPoint], per: usize) -> Vec<pb::TrackChunk> {
+    let mut index: std::collections::HashMap<&str, u32> = std::collections::HashMap::new();
+    points
+        .chunks(per.max(1))
+        .map(|batch| {
+            let mut c = pb::PointColumns::default();
+            let labeled = batch.iter().any(|p| !p.id.is_empty());
+            for p in batch {
+                c.t.push(p.t);
+                c.x.push(p.x);
+                c.y.push(p.y);
+                c.z.push(p.z);
+                if labeled {
+                    let next = index.len() as u32;
+                    let d = *index.entry(p.id.as_str()).or_insert_with(|| {
+                        c.drone_names.push(p.id.clone());
+                        next
+                    });
+                    c.drone.push(d);
+                }
+            }
+            pb::TrackChunk {
+                columns: Some(c),
+                ..pb::TrackChunk::default()
+            }
+        })
+        .collect()
+}
+
 /// The points as stream messages; the first carries the settings.
 fn chunks_of(
     args: &StreamArgs,
@@ -146,13 +177,7 @@ fn chunks_of(
         check.set(k, v)?;
         params.insert(k.to_string(), v.to_string());
     }
-    let mut chunks: Vec<pb::TrackChunk> = points
-        .chunks(CHUNK_POINTS)
-        .map(|c| pb::TrackChunk {
-            points: c.to_vec(),
-            ..pb::TrackChunk::default()
-        })
-        .collect();
+    let mut chunks = column_chunks(&points, CHUNK_POINTS);
     if chunks.is_empty() {
         chunks.push(pb::TrackChunk::default());
     }

@@ -9,7 +9,7 @@ use common::*;
 use serde_json::{Value, json};
 use swarmtopo::grpc::pb;
 use swarmtopo::grpc::pb::swarm_topology_client::SwarmTopologyClient;
-use swarmtopo::stream::{BearerToken, Client, points_from_input};
+use swarmtopo::stream::{BearerToken, Client, column_chunks, points_from_input};
 use swarmtopo_pipeline::tracks::{ParseLimits, parse_tracks};
 use tempfile::TempDir;
 use tokio_stream::wrappers::ReceiverStream;
@@ -103,6 +103,16 @@ async fn a_streamed_swarm_gives_the_report_analyze_gives() {
         again.id, job.id,
         "the request id makes a retry return the first job"
     );
+    // The same points as columns make the same recording, byte for byte.
+    let mut columns = column_chunks(&points(&tracks), 3000);
+    columns[0].params.insert("tau".into(), "0.5".into());
+    let by_columns = c
+        .submit_tracks(tokio_stream::iter(columns))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_ne!(by_columns.id, job.id);
+    assert_eq!(by_columns.recording_id, job.recording_id);
 
     let mut watch = c
         .watch_job(pb::WatchJobRequest { id: job.id.clone() })
@@ -189,8 +199,8 @@ async fn a_streamed_swarm_gives_the_report_analyze_gives() {
         .await
         .unwrap()
         .into_inner();
-    assert_eq!(listed.jobs.len(), 1);
-    assert_eq!(listed.jobs[0].id, job.id);
+    assert_eq!(listed.jobs.len(), 2);
+    assert_eq!(listed.jobs[1].id, job.id);
     let by_state = c
         .list_jobs(pb::ListJobsRequest {
             state: "queued".into(),
@@ -373,6 +383,10 @@ async fn malformed_aborted_and_oversized_streams_store_nothing() {
     late_params[2].params.insert("tau".into(), "0.5".into());
     let mut bad_param = chunks(&good[..40], 10);
     bad_param[0].params.insert("tau".into(), "9".into());
+    let mut short_column = column_chunks(&good[..20], 10);
+    short_column[1].columns.as_mut().unwrap().x.pop();
+    let mut bad_index = column_chunks(&good[..20], 10);
+    bad_index[1].columns.as_mut().unwrap().drone[3] = 42;
     let mut dup = good[..20].to_vec();
     dup[10] = dup[3].clone();
     let cases: Vec<(Vec<pb::TrackChunk>, &str)> = vec![
@@ -383,6 +397,8 @@ async fn malformed_aborted_and_oversized_streams_store_nothing() {
         (Vec::new(), "no points"),
         (vec![pb::TrackChunk::default()], "no points"),
         (chunks(&dup, 5), "point 10: drone"),
+        (short_column.clone(), "columns of unequal length"),
+        (bad_index.clone(), "point 13: drone index 42"),
     ];
     for (stream, needle) in cases {
         let e = c
