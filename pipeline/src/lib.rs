@@ -35,6 +35,7 @@ pub mod report;
 pub mod resample;
 pub mod segments;
 pub mod smooth;
+pub mod stereo;
 pub mod topology;
 pub mod track;
 pub mod tracks;
