@@ -25,6 +25,7 @@
 
 pub mod analysis;
 pub mod classify;
+pub mod clip;
 pub mod correlation;
 pub mod episodes;
 pub mod evaluate;

@@ -1,0 +1,741 @@
+//! The stereo clip archive (DESIGN section 3.2): a zip or a tar (optionally gzip-compressed)
+//! holding `rig.json`, `left/NNNNNN.png|jpg` and `right/NNNNNN.png|jpg`, optionally
+//! `frames.csv` and `truth.json`, read from bytes into a [`Clip`].
+//!
+//! Archives are untrusted. Every entry name is checked (no absolute path, no `..`, no
+//! backslash or drive), links are refused, and the entry count, each entry's size, the total
+//! size and the compression ratio are capped while reading: the sizes counted are the bytes
+//! actually read, never the sizes the headers declare.
+
+use std::collections::BTreeMap;
+use std::io::{Cursor, Read};
+
+use crate::stereo::{Rig, RigError};
+use crate::truth::{Truth, TruthError};
+
+/// Caps on what an archive may hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ClipLimits {
+    /// Most entries (files, folders and anything else).
+    pub max_entries: usize,
+    /// Largest entry, bytes uncompressed.
+    pub max_entry_bytes: u64,
+    /// Largest total, bytes uncompressed.
+    pub max_total_bytes: u64,
+    /// Largest ratio of uncompressed to compressed bytes, checked once an entry (zip) or the
+    /// whole stream (gzip) passes [`RATIO_FLOOR`] bytes.
+    pub max_ratio: u64,
+}
+
+/// Below this many uncompressed bytes the compression ratio is not checked: small, very regular
+/// files (a blank frame) compress far beyond any bomb's ratio without being a danger.
+pub const RATIO_FLOOR: u64 = 1 << 20;
+
+impl Default for ClipLimits {
+    /// 100 000 entries (an hour of 15 fps stereo and more), 64 MiB per entry, 8 GiB in all,
+    /// a ratio of 200 (PNG and JPEG frames barely compress; a bomb compresses by thousands).
+    fn default() -> Self {
+        ClipLimits {
+            max_entries: 100_000,
+            max_entry_bytes: 64 << 20,
+            max_total_bytes: 8 << 30,
+            max_ratio: 200,
+        }
+    }
+}
+
+/// One stereo pair: the encoded images as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClipFrame {
+    /// The frame number (`NNNNNN` of the file names).
+    pub index: u64,
+    /// Its time, seconds (from `frames.csv`, else index / fps).
+    pub t: f64,
+    /// The left image's entry name.
+    pub left_entry: String,
+    /// The left image, PNG or JPEG bytes.
+    pub left: Vec<u8>,
+    /// The right image's entry name.
+    pub right_entry: String,
+    /// The right image, PNG or JPEG bytes.
+    pub right: Vec<u8>,
+}
+
+/// A stereo clip, read and checked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Clip {
+    /// The rig.
+    pub rig: Rig,
+    /// The pairs, by frame number.
+    pub frames: Vec<ClipFrame>,
+    /// The truth, when the archive holds one.
+    pub truth: Option<Truth>,
+}
+
+/// Why an archive was refused. Every variant about an entry names it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ClipError {
+    /// Neither zip, tar nor gzip.
+    #[error("not a zip, tar or gzip archive")]
+    NotAnArchive,
+    /// The archive's structure is broken.
+    #[error("the archive is damaged: {0}")]
+    Damaged(String),
+    /// An entry name that could land outside the extraction root.
+    #[error("entry {entry:?}: its path leaves the archive's root")]
+    PathEscape {
+        /// The name as stored.
+        entry: String,
+    },
+    /// A symbolic or hard link.
+    #[error("entry {entry:?}: links are not accepted")]
+    Link {
+        /// The name.
+        entry: String,
+    },
+    /// More entries than [`ClipLimits::max_entries`].
+    #[error("more than {limit} entries")]
+    TooManyEntries {
+        /// The cap.
+        limit: usize,
+    },
+    /// An entry larger than [`ClipLimits::max_entry_bytes`].
+    #[error("entry {entry:?}: larger than {limit} bytes")]
+    EntryTooLarge {
+        /// The name.
+        entry: String,
+        /// The cap.
+        limit: u64,
+    },
+    /// More than [`ClipLimits::max_total_bytes`] in all.
+    #[error("more than {limit} bytes in all")]
+    TooLarge {
+        /// The cap.
+        limit: u64,
+    },
+    /// Compressed beyond [`ClipLimits::max_ratio`]: a decompression bomb.
+    #[error("entry {entry:?}: compressed more than {limit} to 1")]
+    Ratio {
+        /// The name (or the archive, for a gzip stream).
+        entry: String,
+        /// The cap.
+        limit: u64,
+    },
+    /// No `rig.json` at the root.
+    #[error("no rig.json at the archive's root")]
+    MissingRig,
+    /// `rig.json` is wrong.
+    #[error(transparent)]
+    Rig(#[from] RigError),
+    /// A file in `left/` or `right/` not named `NNNNNN.png`, `.jpg` or `.jpeg`.
+    #[error("entry {entry:?}: frames are named left/NNNNNN.png (or .jpg)")]
+    FrameName {
+        /// The name.
+        entry: String,
+    },
+    /// A frame on one side only.
+    #[error("entry {entry:?}: frame {index} has no {missing} image")]
+    Unpaired {
+        /// The image that has no partner.
+        entry: String,
+        /// The frame number.
+        index: u64,
+        /// `left` or `right`.
+        missing: &'static str,
+    },
+    /// No frames at all.
+    #[error("the archive holds no frames (left/ and right/)")]
+    NoFrames,
+    /// `frames.csv` is wrong.
+    #[error("frames.csv: line {line}: {detail}")]
+    FramesCsv {
+        /// 1-based line.
+        line: usize,
+        /// What is wrong.
+        detail: String,
+    },
+    /// `truth.json` is wrong.
+    #[error("truth.json: {0}")]
+    Truth(#[from] TruthError),
+    /// An image that does not decode.
+    #[error("entry {entry:?}: not a readable PNG or JPEG image: {detail}")]
+    Image {
+        /// The name.
+        entry: String,
+        /// What the decoder said.
+        detail: String,
+    },
+    /// An image whose size differs from the rig's.
+    #[error("entry {entry:?}: {width}×{height} pixels, but rig.json says {rig_width}×{rig_height}")]
+    ImageSize {
+        /// The name.
+        entry: String,
+        /// Its width.
+        width: u32,
+        /// Its height.
+        height: u32,
+        /// The rig's width.
+        rig_width: u32,
+        /// The rig's height.
+        rig_height: u32,
+    },
+}
+
+/// An entry name made safe, or why it is not: `None` for a folder.
+fn clean_name(raw: &str) -> Result<Option<String>, ClipError> {
+    let escape = || ClipError::PathEscape {
+        entry: raw.to_string(),
+    };
+    if raw.contains('\\') || raw.contains('\0') || raw.starts_with('/') || raw.contains(':') {
+        return Err(escape());
+    }
+    let mut parts = Vec::new();
+    for part in raw.split('/') {
+        match part {
+            "" | "." => {}
+            ".." => return Err(escape()),
+            p => parts.push(p),
+        }
+    }
+    if raw.ends_with('/') || parts.is_empty() {
+        return Ok(None);
+    }
+    Ok(Some(parts.join("/")))
+}
+
+/// Counts and caps while an archive is read.
+struct Budget {
+    limits: ClipLimits,
+    entries: usize,
+    total: u64,
+}
+
+impl Budget {
+    fn entry(&mut self) -> Result<(), ClipError> {
+        self.entries += 1;
+        if self.entries > self.limits.max_entries {
+            return Err(ClipError::TooManyEntries {
+                limit: self.limits.max_entries,
+            });
+        }
+        Ok(())
+    }
+
+    /// Reads an entry whole, capped; the count is of bytes read, whatever a header said.
+    fn read(&mut self, name: &str, reader: &mut dyn Read) -> Result<Vec<u8>, ClipError> {
+        let cap = self.limits.max_entry_bytes;
+        let mut bytes = Vec::new();
+        reader
+            .take(cap + 1)
+            .read_to_end(&mut bytes)
+            .map_err(|e| ClipError::Damaged(format!("entry {name:?}: {e}")))?;
+        if bytes.len() as u64 > cap {
+            return Err(ClipError::EntryTooLarge {
+                entry: name.to_string(),
+                limit: cap,
+            });
+        }
+        self.total += bytes.len() as u64;
+        if self.total > self.limits.max_total_bytes {
+            return Err(ClipError::TooLarge {
+                limit: self.limits.max_total_bytes,
+            });
+        }
+        Ok(bytes)
+    }
+
+    fn ratio(&self, entry: &str, uncompressed: u64, compressed: u64) -> Result<(), ClipError> {
+        if uncompressed > RATIO_FLOOR && uncompressed / compressed.max(1) > self.limits.max_ratio {
+            return Err(ClipError::Ratio {
+                entry: entry.to_string(),
+                limit: self.limits.max_ratio,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A reader that counts the bytes taken from it (the compressed side of a gzip stream).
+struct Counted<R> {
+    inner: R,
+    count: std::rc::Rc<std::cell::Cell<u64>>,
+}
+
+impl<R: Read> Read for Counted<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.count.set(self.count.get() + n as u64);
+        Ok(n)
+    }
+}
+
+/// Every file of the archive by clean name, within the limits.
+fn entries(bytes: &[u8], limits: ClipLimits) -> Result<BTreeMap<String, Vec<u8>>, ClipError> {
+    let mut budget = Budget {
+        limits,
+        entries: 0,
+        total: 0,
+    };
+    let mut files = BTreeMap::new();
+    if bytes.starts_with(b"PK\x03\x04") || bytes.starts_with(b"PK\x05\x06") {
+        let mut zip = zip::ZipArchive::new(Cursor::new(bytes))
+            .map_err(|e| ClipError::Damaged(e.to_string()))?;
+        for i in 0..zip.len() {
+            budget.entry()?;
+            let mut file = zip
+                .by_index(i)
+                .map_err(|e| ClipError::Damaged(e.to_string()))?;
+            let raw = file
+                .name()
+                .map_err(|e| ClipError::Damaged(e.to_string()))?
+                .to_string();
+            let Some(name) = clean_name(&raw)? else {
+                continue;
+            };
+            if file.is_symlink() {
+                return Err(ClipError::Link { entry: raw });
+            }
+            if file.is_dir() {
+                continue;
+            }
+            let compressed = file.compressed_size();
+            let data = budget.read(&raw, &mut file)?;
+            budget.ratio(&raw, data.len() as u64, compressed)?;
+            files.insert(name, data);
+        }
+        return Ok(files);
+    }
+    let gz = bytes.starts_with(b"\x1f\x8b");
+    let compressed = std::rc::Rc::new(std::cell::Cell::new(0u64));
+    let reader: Box<dyn Read> = if gz {
+        Box::new(flate2::read::GzDecoder::new(Counted {
+            inner: Cursor::new(bytes),
+            count: compressed.clone(),
+        }))
+    } else if bytes.get(257..262) == Some(b"ustar") {
+        Box::new(Cursor::new(bytes))
+    } else {
+        return Err(ClipError::NotAnArchive);
+    };
+    let mut tar = tar::Archive::new(reader);
+    let list = tar
+        .entries()
+        .map_err(|e| ClipError::Damaged(e.to_string()))?;
+    for entry in list {
+        budget.entry()?;
+        let mut entry = entry.map_err(|e| ClipError::Damaged(e.to_string()))?;
+        let raw = String::from_utf8_lossy(&entry.path_bytes()).into_owned();
+        let kind = entry.header().entry_type();
+        let Some(name) = clean_name(&raw)? else {
+            continue;
+        };
+        if kind.is_symlink() || kind.is_hard_link() {
+            return Err(ClipError::Link { entry: raw });
+        }
+        if !kind.is_file() {
+            continue;
+        }
+        let data = budget.read(&raw, &mut entry)?;
+        if gz {
+            budget.ratio("the gzip stream", budget.total, compressed.get())?;
+        }
+        files.insert(name, data);
+    }
+    Ok(files)
+}
+
+/// The frame number and side of a frame entry; `None` for an entry outside `left/` and
+/// `right/`.
+fn frame_of(name: &str) -> Result<Option<(&'static str, u64)>, ClipError> {
+    let (side, file) = match name.split_once('/') {
+        Some(("left", f)) => ("left", f),
+        Some(("right", f)) => ("right", f),
+        _ => return Ok(None),
+    };
+    let bad = || ClipError::FrameName {
+        entry: name.to_string(),
+    };
+    let (stem, ext) = file.rsplit_once('.').ok_or_else(bad)?;
+    let ext = ext.to_ascii_lowercase();
+    if !matches!(ext.as_str(), "png" | "jpg" | "jpeg")
+        || stem.is_empty()
+        || !stem.bytes().all(|b| b.is_ascii_digit())
+    {
+        return Err(bad());
+    }
+    Ok(Some((side, stem.parse().map_err(|_| bad())?)))
+}
+
+fn frame_times(csv: &[u8]) -> Result<BTreeMap<u64, f64>, ClipError> {
+    let text = std::str::from_utf8(csv).map_err(|_| ClipError::FramesCsv {
+        line: 1,
+        detail: "not UTF-8".into(),
+    })?;
+    let mut out = BTreeMap::new();
+    for (i, line) in text.lines().enumerate() {
+        let line_no = i + 1;
+        let line = line.trim();
+        if line.is_empty() || (line_no == 1 && line.replace(' ', "") == "frame,t") {
+            continue;
+        }
+        let err = |detail: String| ClipError::FramesCsv {
+            line: line_no,
+            detail,
+        };
+        let (f, t) = line
+            .split_once(',')
+            .ok_or_else(|| err("expected frame,t".into()))?;
+        let f: u64 = f
+            .trim()
+            .parse()
+            .map_err(|_| err(format!("frame {f:?} is not a frame number")))?;
+        let t: f64 = t
+            .trim()
+            .parse()
+            .ok()
+            .filter(|t: &f64| t.is_finite())
+            .ok_or_else(|| err(format!("t {t:?} is not a finite number")))?;
+        if out.insert(f, t).is_some() {
+            return Err(err(format!("frame {f} is listed twice")));
+        }
+    }
+    Ok(out)
+}
+
+/// The width and height an image's header declares.
+fn dimensions(entry: &str, bytes: &[u8]) -> Result<(u32, u32), ClipError> {
+    image::ImageReader::new(Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| image_error(entry, e.to_string()))?
+        .into_dimensions()
+        .map_err(|e| image_error(entry, e.to_string()))
+}
+
+fn image_error(entry: &str, detail: String) -> ClipError {
+    ClipError::Image {
+        entry: entry.to_string(),
+        detail,
+    }
+}
+
+/// Reads a clip archive from its bytes, within `limits`. Image headers are checked against the
+/// rig here; pixels are decoded later, frame by frame ([`ClipFrame::decode_gray`]).
+///
+/// # Errors
+/// See [`ClipError`]: every refusal names the entry it is about.
+pub fn clip_from_archive(bytes: &[u8], limits: ClipLimits) -> Result<Clip, ClipError> {
+    let mut files = entries(bytes, limits)?;
+    let rig = Rig::from_json(&files.remove("rig.json").ok_or(ClipError::MissingRig)?)?;
+    let truth = files
+        .remove("truth.json")
+        .map(|t| Truth::from_json(&t))
+        .transpose()?;
+    let times = files
+        .remove("frames.csv")
+        .map(|c| frame_times(&c))
+        .transpose()?;
+    let mut sides: [BTreeMap<u64, (String, Vec<u8>)>; 2] = [BTreeMap::new(), BTreeMap::new()];
+    for (name, data) in files {
+        if let Some((side, index)) = frame_of(&name)? {
+            let s = usize::from(side == "right");
+            if sides[s].insert(index, (name.clone(), data)).is_some() {
+                return Err(ClipError::FrameName { entry: name });
+            }
+        }
+    }
+    let [mut left, mut right] = sides;
+    for (from, to, missing) in [(&left, &right, "right"), (&right, &left, "left")] {
+        if let Some((index, (entry, _))) = from.iter().find(|(i, _)| !to.contains_key(i)) {
+            return Err(ClipError::Unpaired {
+                entry: entry.clone(),
+                index: *index,
+                missing,
+            });
+        }
+    }
+    if left.is_empty() {
+        return Err(ClipError::NoFrames);
+    }
+    let mut frames = Vec::with_capacity(left.len());
+    for index in left.keys().copied().collect::<Vec<_>>() {
+        let (left_entry, l) = left.remove(&index).unwrap_or_default();
+        let (right_entry, r) = right.remove(&index).unwrap_or_default();
+        for (entry, data) in [(&left_entry, &l), (&right_entry, &r)] {
+            let (width, height) = dimensions(entry, data)?;
+            if (width, height) != (rig.width, rig.height) {
+                return Err(ClipError::ImageSize {
+                    entry: entry.clone(),
+                    width,
+                    height,
+                    rig_width: rig.width,
+                    rig_height: rig.height,
+                });
+            }
+        }
+        let t = match &times {
+            Some(times) => *times.get(&index).ok_or_else(|| ClipError::FramesCsv {
+                line: 0,
+                detail: format!("frame {index} ({left_entry}) is not listed"),
+            })?,
+            None => index as f64 / rig.fps,
+        };
+        frames.push(ClipFrame {
+            index,
+            t,
+            left_entry,
+            left: l,
+            right_entry,
+            right: r,
+        });
+    }
+    Ok(Clip { rig, frames, truth })
+}
+
+impl ClipFrame {
+    /// Decodes one side (`right` false: the left image) to 8-bit gray.
+    ///
+    /// # Errors
+    /// [`ClipError::Image`] naming the entry, for a truncated or corrupt image.
+    pub fn decode_gray(&self, right: bool) -> Result<image::GrayImage, ClipError> {
+        let (entry, data) = if right {
+            (&self.right_entry, &self.right)
+        } else {
+            (&self.left_entry, &self.left)
+        };
+        image::load_from_memory(data)
+            .map(|i| i.into_luma8())
+            .map_err(|e| image_error(entry, e.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::io::Write as _;
+
+    use super::*;
+
+    const RIG: &str = r#"{"fps": 10.0, "width": 32, "height": 24, "focal_px": 30.0,
+        "cx": 15.5, "cy": 11.5, "baseline_m": 0.5}"#;
+
+    fn png(width: u32, height: u32, shade: u8) -> Vec<u8> {
+        let img = image::GrayImage::from_pixel(width, height, image::Luma([shade]));
+        let mut out = Vec::new();
+        img.write_to(&mut Cursor::new(&mut out), image::ImageFormat::Png)
+            .unwrap();
+        out
+    }
+
+    fn good_files(frames: u64) -> Vec<(String, Vec<u8>)> {
+        let mut files = vec![("rig.json".to_string(), RIG.as_bytes().to_vec())];
+        for k in 0..frames {
+            files.push((format!("left/{k:06}.png"), png(32, 24, 10 + k as u8)));
+            files.push((format!("right/{k:06}.png"), png(32, 24, 20 + k as u8)));
+        }
+        files
+    }
+
+    fn zip_of(files: &[(String, Vec<u8>)]) -> Vec<u8> {
+        let mut w = zip::ZipWriter::new(Cursor::new(Vec::new()));
+        let opts = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Deflated);
+        for (name, data) in files {
+            w.start_file(name.as_str(), opts).unwrap();
+            w.write_all(data).unwrap();
+        }
+        w.finish().unwrap().into_inner()
+    }
+
+    fn tar_of(files: &[(String, Vec<u8>)], gzip: bool) -> Vec<u8> {
+        let mut b = tar::Builder::new(Vec::new());
+        for (name, data) in files {
+            let mut h = tar::Header::new_gnu();
+            h.set_size(data.len() as u64);
+            h.set_mode(0o644);
+            // Written raw, so that names a careful builder would refuse can be tested.
+            let field = &mut h.as_old_mut().name;
+            field[..name.len()].copy_from_slice(name.as_bytes());
+            h.set_cksum();
+            b.append(&h, data.as_slice()).unwrap();
+        }
+        let tar = b.into_inner().unwrap();
+        if !gzip {
+            return tar;
+        }
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+        gz.write_all(&tar).unwrap();
+        gz.finish().unwrap()
+    }
+
+    #[test]
+    fn zip_tar_and_tar_gz_read_the_same_clip() {
+        let files = good_files(3);
+        let from_zip = clip_from_archive(&zip_of(&files), ClipLimits::default()).unwrap();
+        assert_eq!(from_zip.frames.len(), 3);
+        assert_eq!(from_zip.rig.width, 32);
+        assert!((from_zip.frames[2].t - 0.2).abs() < 1e-12, "index / fps");
+        assert_eq!(from_zip.frames[1].left_entry, "left/000001.png");
+        assert_eq!(
+            from_zip.frames[1]
+                .decode_gray(false)
+                .unwrap()
+                .get_pixel(3, 3)
+                .0,
+            [11]
+        );
+        assert_eq!(
+            from_zip.frames[1]
+                .decode_gray(true)
+                .unwrap()
+                .get_pixel(3, 3)
+                .0,
+            [21]
+        );
+        for gzip in [false, true] {
+            let from_tar = clip_from_archive(&tar_of(&files, gzip), ClipLimits::default()).unwrap();
+            assert_eq!(from_tar, from_zip, "gzip {gzip}");
+        }
+    }
+
+    #[test]
+    fn frames_csv_sets_the_times_and_truth_is_read() {
+        let mut files = good_files(2);
+        files.push(("frames.csv".into(), b"frame,t\n0,5.0\n1,5.25\n".to_vec()));
+        files.push((
+            "truth.json".into(),
+            br#"{"topology": "ring", "edges": [["1", "2"]], "turns": []}"#.to_vec(),
+        ));
+        files.push(("./notes.txt".into(), b"ignored".to_vec()));
+        let clip = clip_from_archive(&zip_of(&files), ClipLimits::default()).unwrap();
+        assert_eq!(
+            clip.frames.iter().map(|f| f.t).collect::<Vec<_>>(),
+            vec![5.0, 5.25]
+        );
+        assert!(clip.truth.is_some());
+    }
+
+    fn refused(bytes: &[u8], limits: ClipLimits) -> ClipError {
+        clip_from_archive(bytes, limits).unwrap_err()
+    }
+
+    #[test]
+    fn every_attack_and_mistake_is_refused_by_name() {
+        let d = ClipLimits::default();
+        let with = |extra: (&str, Vec<u8>)| {
+            let mut f = good_files(1);
+            f.push((extra.0.to_string(), extra.1));
+            f
+        };
+        // Paths leaving the root, in zip and tar.
+        for evil in [
+            "../evil.png",
+            "left/../../evil",
+            "/etc/passwd",
+            "left\\000002.png",
+            "C:/x",
+        ] {
+            let e = refused(&zip_of(&with((evil, vec![1]))), d);
+            assert!(
+                matches!(&e, ClipError::PathEscape { entry } if entry == evil),
+                "{evil}: {e}"
+            );
+            let e = refused(&tar_of(&with((evil, vec![1])), false), d);
+            assert!(matches!(e, ClipError::PathEscape { .. }), "tar {evil}: {e}");
+        }
+        // Links.
+        let mut w = zip::ZipWriter::new(Cursor::new(Vec::new()));
+        let opts = zip::write::SimpleFileOptions::default();
+        w.start_file("rig.json", opts).unwrap();
+        w.write_all(RIG.as_bytes()).unwrap();
+        w.add_symlink("left/000000.png", "/etc/shadow", opts)
+            .unwrap();
+        let link = w.finish().unwrap().into_inner();
+        assert!(
+            matches!(refused(&link, d), ClipError::Link { entry } if entry == "left/000000.png")
+        );
+        let mut b = tar::Builder::new(Vec::new());
+        let mut h = tar::Header::new_gnu();
+        h.set_entry_type(tar::EntryType::Symlink);
+        h.set_size(0);
+        b.append_link(&mut h, "right/000000.png", "/etc/shadow")
+            .unwrap();
+        let tar_link = b.into_inner().unwrap();
+        assert!(matches!(refused(&tar_link, d), ClipError::Link { .. }));
+        // A bomb: 8 MiB of zeros compress to a few kB.
+        let bomb = with(("left/000009.png", vec![0u8; 8 << 20]));
+        assert!(
+            matches!(refused(&zip_of(&bomb), d), ClipError::Ratio { entry, .. } if entry == "left/000009.png")
+        );
+        assert!(matches!(
+            refused(&tar_of(&bomb, true), d),
+            ClipError::Ratio { .. }
+        ));
+        // Caps on entries and sizes, counted from the bytes read.
+        let small = ClipLimits {
+            max_entries: 2,
+            ..d
+        };
+        assert!(matches!(
+            refused(&zip_of(&good_files(1)), small),
+            ClipError::TooManyEntries { limit: 2 }
+        ));
+        let tiny = ClipLimits {
+            max_entry_bytes: 100,
+            ..d
+        };
+        assert!(matches!(
+            refused(&zip_of(&good_files(1)), tiny),
+            ClipError::EntryTooLarge { .. }
+        ));
+        let total = ClipLimits {
+            max_total_bytes: 300,
+            ..d
+        };
+        assert!(matches!(
+            refused(&tar_of(&good_files(3), false), total),
+            ClipError::TooLarge { limit: 300 }
+        ));
+        // Content mistakes.
+        let no_rig: Vec<_> = good_files(1).into_iter().skip(1).collect();
+        assert_eq!(refused(&zip_of(&no_rig), d), ClipError::MissingRig);
+        let mut unequal = good_files(2);
+        unequal.retain(|(n, _)| n != "right/000001.png");
+        let e = refused(&zip_of(&unequal), d);
+        assert!(
+            matches!(&e, ClipError::Unpaired { entry, index: 1, missing: "right" } if entry == "left/000001.png"),
+            "{e}"
+        );
+        let mut resized = good_files(1);
+        resized[2].1 = png(16, 24, 0);
+        let e = refused(&zip_of(&resized), d);
+        assert!(matches!(e, ClipError::ImageSize { width: 16, .. }), "{e}");
+        let e = refused(&zip_of(&with(("left/frame.png", vec![1]))), d);
+        assert!(matches!(e, ClipError::FrameName { .. }), "{e}");
+        let e = refused(
+            &zip_of(&with(("frames.csv", b"frame,t\n0,soon\n".to_vec()))),
+            d,
+        );
+        assert!(matches!(e, ClipError::FramesCsv { line: 2, .. }), "{e}");
+        let rig_only = vec![("rig.json".to_string(), RIG.as_bytes().to_vec())];
+        assert_eq!(refused(&zip_of(&rig_only), d), ClipError::NoFrames);
+        assert_eq!(refused(b"hello", d), ClipError::NotAnArchive);
+        assert!(matches!(
+            refused(b"PK\x03\x04garbage", d),
+            ClipError::Damaged(_)
+        ));
+        let bad_rig = with(("rig.json", b"{}".to_vec()));
+        assert!(matches!(
+            refused(&zip_of(&bad_rig[1..]), d),
+            ClipError::Rig(_)
+        ));
+        // A truncated image: the header reads, the pixels do not.
+        let mut cut = good_files(1);
+        let whole = cut[1].1.clone();
+        cut[1].1 = whole[..whole.len() - 20].to_vec();
+        let clip = clip_from_archive(&zip_of(&cut), d).unwrap();
+        let e = clip.frames[0].decode_gray(false).unwrap_err();
+        assert!(
+            matches!(&e, ClipError::Image { entry, .. } if entry == "left/000000.png"),
+            "{e}"
+        );
+    }
+}
