@@ -27,6 +27,7 @@ pub mod analysis;
 pub mod classify;
 pub mod clip;
 pub mod correlation;
+pub mod detect;
 pub mod episodes;
 pub mod evaluate;
 pub mod graph;
