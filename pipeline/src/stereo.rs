@@ -256,6 +256,89 @@ impl Rig {
     }
 }
 
+/// How left and right detections may be paired.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MatchSettings {
+    /// Largest difference of rows, pixels (the pair is rectified: only noise separates them).
+    pub row_tolerance_px: f64,
+    /// Nearest and farthest distance along the optical axis a drone can be at, metres: they
+    /// bound the disparity.
+    pub near_m: f64,
+    /// See `near_m`.
+    pub far_m: f64,
+    /// Largest ratio of the two areas (a drone looks the same size in both images).
+    pub max_area_ratio: f64,
+}
+
+impl Default for MatchSettings {
+    /// Rows within 2 px, drones from 0.5 to 50 m away, areas within a factor of 3.
+    fn default() -> Self {
+        MatchSettings {
+            row_tolerance_px: 2.0,
+            near_m: 0.5,
+            far_m: 50.0,
+            max_area_ratio: 3.0,
+        }
+    }
+}
+
+/// A left detection paired with a right one, and the world point they show.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StereoMatch {
+    /// Index into the left detections.
+    pub left: usize,
+    /// Index into the right detections.
+    pub right: usize,
+    /// The point, world frame, metres.
+    pub world: Vector3<f64>,
+}
+
+/// Pairs the detections of one stereo frame as an optimal assignment under the rectified
+/// constraint (same row within the tolerance, disparity within the rig's range, similar size),
+/// cost: the row difference in pixels plus the log of the area ratio; then triangulates each
+/// pair. Detections without a partner are left out.
+pub fn match_stereo(
+    rig: &Rig,
+    left: &[crate::detect::Detection],
+    right: &[crate::detect::Detection],
+    settings: &MatchSettings,
+) -> Vec<StereoMatch> {
+    let (d_min, d_max) = rig.disparity_range(settings.near_m, settings.far_m);
+    let cost: Vec<Vec<Option<f64>>> = left
+        .iter()
+        .map(|l| {
+            right
+                .iter()
+                .map(|r| {
+                    let dv = (l.v - r.v).abs();
+                    let d = l.u - r.u;
+                    let ratio = f64::from(l.area.max(1)) / f64::from(r.area.max(1));
+                    let ratio = ratio.max(1.0 / ratio);
+                    (dv <= settings.row_tolerance_px
+                        && (d_min..=d_max).contains(&d)
+                        && ratio <= settings.max_area_ratio)
+                        .then(|| dv + ratio.ln())
+                })
+                .collect()
+        })
+        .collect();
+    crate::track::assign(&cost)
+        .into_iter()
+        .enumerate()
+        .filter_map(|(i, j)| {
+            let j = j?;
+            let world = rig
+                .triangulate_world([left[i].u, left[i].v], [right[j].u, right[j].v])
+                .ok()?;
+            Some(StereoMatch {
+                left: i,
+                right: j,
+                world,
+            })
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -336,6 +419,54 @@ mod tests {
         ));
         let (d0, d1) = r.disparity_range(2.0, 6.0);
         assert!((d0 - 692.8 * 3.0 / 6.0).abs() < 1e-9 && (d1 - 692.8 * 3.0 / 2.0).abs() < 1e-9);
+    }
+
+    fn seen(u: f64, v: f64, area: u32) -> crate::detect::Detection {
+        crate::detect::Detection {
+            u,
+            v,
+            area,
+            bbox: [0, 0, 0, 0],
+            contrast: 50.0,
+        }
+    }
+
+    #[test]
+    fn stereo_matching_pairs_each_drone_with_itself() {
+        let r = rig();
+        // Five drones at different heights and places, seen from the rig 3 m up.
+        let drones = [
+            Vector3::new(0.0, 0.0, 0.5),
+            Vector3::new(0.5, 0.5, 0.6),
+            Vector3::new(-0.95, 0.95, 0.4),
+            Vector3::new(0.95, -0.5, 1.0),
+            Vector3::new(-0.5, -0.95, 0.5),
+        ];
+        let mut left = Vec::new();
+        let mut right = Vec::new();
+        for (k, p) in drones.iter().enumerate() {
+            let (ul, ur, v) = r.project_world(*p).unwrap();
+            left.push(seen(ul, v + 0.3, 40));
+            // The right list in another order, with a little row noise.
+            right.insert(0, seen(ur, v - 0.4, 44 + k as u32));
+        }
+        // A stray detection on the right only, and one that breaks the row rule.
+        right.push(seen(10.0, 700.0, 40));
+        left.push(seen(600.0, 50.0, 40));
+        let matches = match_stereo(&r, &left, &right, &MatchSettings::default());
+        assert_eq!(matches.len(), drones.len());
+        for m in &matches {
+            let truth = drones[m.left];
+            assert_eq!(m.right, drones.len() - 1 - m.left, "paired with itself");
+            // 0.35 px of row noise moves the point by millimetres at 3 m.
+            assert!(
+                (m.world - truth).norm() < 0.01,
+                "{} m off",
+                (m.world - truth).norm()
+            );
+        }
+        let none = match_stereo(&r, &left, &[], &MatchSettings::default());
+        assert!(none.is_empty());
     }
 
     proptest! {
