@@ -11,9 +11,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use clap::Parser as _;
+#[path = "../tests/common/mod.rs"]
+mod common;
+
 use serde_json::{Value, json};
-use swarmtopo::cli::{Cli, Command};
 use swarmtopo::clock::parse_rfc3339;
 use swarmtopo_pipeline::TrackInput;
 use swarmtopo_pipeline::tracks::tracks_to_csv;
@@ -111,23 +112,9 @@ fn main() {
         .expect("runtime");
     runtime.block_on(async {
         let dir = tempfile::TempDir::new().expect("temp dir");
-        let argv = ["swarmtopo", "serve", "--data-dir", dir.path().to_str().expect("path"), "--log", "warn"];
-        let Command::Serve(args) = Cli::try_parse_from(argv).expect("args").command else {
-            unreachable!("serve")
-        };
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
-        let base = format!("http://{}", listener.local_addr().expect("addr"));
-        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(async move {
-            swarmtopo::serve::run(&args, listener, async {
-                let _ = stopped.await;
-            })
-            .await
-        });
+        let server = common::Server::start(dir.path(), &[]).await;
+        let base = server.base.clone();
         let http = reqwest::Client::new();
-        while http.get(format!("{base}/readyz")).send().await.is_err() {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
         let flights: Vec<Vec<u8>> = (1..=40).map(small_flight).collect();
         println!(
             "swarmtopo serve on loopback, {} cores, small flights of {} bytes (9 drones, 60 s, 10 Hz)",
@@ -188,7 +175,6 @@ fn main() {
         println!("GET /v1/jobs/{{id}}: {get:.0} requests/s ({CLIENTS} clients)");
         let list = read_rate(&http, format!("{base}/v1/jobs?page_size=50"), CLIENTS).await;
         println!("GET /v1/jobs (page of 40 jobs): {list:.0} requests/s ({CLIENTS} clients)");
-        let _ = stop.send(());
-        server.await.expect("server").expect("serve");
+        server.stop().await;
     });
 }

@@ -49,11 +49,9 @@ pub enum InputError {
     Analysis(#[from] AnalysisError),
 }
 
-/// Whether `bytes` start like a zip, gzip or tar archive.
+/// Whether `bytes` start like a zip, gzip or tar archive (the stereo clip formats).
 pub fn is_archive(bytes: &[u8]) -> bool {
-    bytes.starts_with(b"PK\x03\x04")
-        || bytes.starts_with(b"\x1f\x8b")
-        || bytes.get(257..262) == Some(b"ustar")
+    crate::upload::Format::sniff(bytes).kind() == "stereo"
 }
 
 /// Parses a track file; rows without ids go through the tracker. Also says whether they did.

@@ -532,7 +532,7 @@ impl Store {
                     return Ok(Submitted::KeyReused);
                 }
                 let job_id: String = seen.try_get("job_id")?;
-                return Ok(match job_in(&mut tx, &job_id).await? {
+                return Ok(match fetch_job(&mut *tx, &job_id).await? {
                     Some(job) => Submitted::Replayed(job),
                     None => Submitted::KeyReused,
                 });
@@ -577,7 +577,7 @@ impl Store {
             .execute(&mut *tx)
             .await?;
         }
-        let job = job_in(&mut tx, &id).await?;
+        let job = fetch_job(&mut *tx, &id).await?;
         tx.commit().await?;
         self.changed(&id);
         Ok(job.map_or(Submitted::NoRecording, Submitted::Created))
@@ -588,13 +588,7 @@ impl Store {
     /// # Errors
     /// The database failed, or the row is damaged.
     pub async fn job(&self, id: &str) -> StoreResult<Option<Job>> {
-        let row = sqlx::query(sqlx::AssertSqlSafe(format!(
-            "SELECT {JOB_COLUMNS} FROM jobs WHERE id = ?1"
-        )))
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
-        row.as_ref().map(job_from_row).transpose()
+        fetch_job(&self.pool, id).await
     }
 
     /// A page of jobs, newest first. `after` is the previous page's token.
@@ -1038,12 +1032,16 @@ impl Store {
     }
 }
 
-async fn job_in(tx: &mut Transaction<'static, Sqlite>, id: &str) -> StoreResult<Option<Job>> {
+/// The job `id`, read through the pool or inside a transaction.
+async fn fetch_job<'e, E>(executor: E, id: &str) -> StoreResult<Option<Job>>
+where
+    E: sqlx::Executor<'e, Database = Sqlite>,
+{
     let row = sqlx::query(sqlx::AssertSqlSafe(format!(
         "SELECT {JOB_COLUMNS} FROM jobs WHERE id = ?1"
     )))
     .bind(id)
-    .fetch_optional(&mut **tx)
+    .fetch_optional(executor)
     .await?;
     row.as_ref().map(job_from_row).transpose()
 }

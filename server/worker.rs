@@ -146,44 +146,25 @@ impl Worker {
         self.metrics.busy_workers.fetch_add(1, Ordering::Relaxed);
         let outcome = self.analyse(&job).await;
         self.metrics.busy_workers.fetch_sub(1, Ordering::Relaxed);
-        let state = match &outcome {
-            Finished::Report(..) => "succeeded",
-            Finished::Failed(_) => "failed",
-            Finished::Stopped(StopReason::Client) => "cancelled",
-            Finished::Stopped(StopReason::Shutdown) => "requeued",
-            Finished::Stopped(StopReason::LeaseLost) => "lease_lost",
-        };
-        let written = match &outcome {
+        let json;
+        let (state, stored) = match &outcome {
             Finished::Report(report, csv) => {
-                let json = report.to_json();
-                self.store
-                    .finish(
-                        &job.id,
-                        &self.owner,
-                        Outcome::Succeeded {
-                            report,
-                            report_json: &json,
-                            tracks_csv: csv,
-                        },
-                    )
-                    .await
+                json = report.to_json();
+                let o = Outcome::Succeeded {
+                    report,
+                    report_json: &json,
+                    tracks_csv: csv,
+                };
+                ("succeeded", Some(o))
             }
-            Finished::Failed(error) => {
-                self.store
-                    .finish(&job.id, &self.owner, Outcome::Failed(error.clone()))
-                    .await
-            }
-            Finished::Stopped(StopReason::Client) => {
-                self.store
-                    .finish(&job.id, &self.owner, Outcome::Cancelled)
-                    .await
-            }
-            Finished::Stopped(StopReason::Shutdown) => {
-                self.store
-                    .finish(&job.id, &self.owner, Outcome::Requeued)
-                    .await
-            }
-            Finished::Stopped(StopReason::LeaseLost) => Ok(false),
+            Finished::Failed(error) => ("failed", Some(Outcome::Failed(error.clone()))),
+            Finished::Stopped(StopReason::Client) => ("cancelled", Some(Outcome::Cancelled)),
+            Finished::Stopped(StopReason::Shutdown) => ("requeued", Some(Outcome::Requeued)),
+            Finished::Stopped(StopReason::LeaseLost) => ("lease_lost", None),
+        };
+        let written = match stored {
+            Some(o) => self.store.finish(&job.id, &self.owner, o).await,
+            None => Ok(false),
         };
         match written {
             Ok(true) => {}

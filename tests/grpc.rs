@@ -2,7 +2,6 @@
 
 mod common;
 
-use std::process::Command;
 use std::time::Duration;
 
 use common::*;
@@ -135,17 +134,7 @@ async fn a_streamed_swarm_gives_the_report_analyze_gives() {
         .await
         .unwrap()
         .into_inner();
-    let cli = Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
-        .args([
-            "analyze",
-            tracks.to_str().unwrap(),
-            "--json",
-            "--param",
-            "tau=0.5",
-        ])
-        .output()
-        .unwrap();
-    assert_eq!(report.report_json, String::from_utf8(cli.stdout).unwrap());
+    assert_eq!(report.report_json, cli_report(&tracks, &["tau=0.5"]).await);
     let doc: Value = serde_json::from_str(&report.report_json).unwrap();
     assert_eq!(report.verdict.as_ref().unwrap(), verdict);
     assert_eq!(
@@ -212,31 +201,19 @@ async fn a_streamed_swarm_gives_the_report_analyze_gives() {
     assert!(by_state.jobs.is_empty());
 
     // The CLI client prints the same report.
-    let base = server.base.clone();
-    let path = tracks.clone();
-    let out = tokio::task::spawn_blocking(move || {
-        Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
-            .args([
-                "stream",
-                path.to_str().unwrap(),
-                "--server",
-                &base,
-                "--json",
-                "--param",
-                "tau=0.5",
-            ])
-            .output()
-            .unwrap()
-    })
-    .await
-    .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert_eq!(String::from_utf8(out.stdout).unwrap(), report.report_json);
-    assert!(String::from_utf8_lossy(&out.stderr).contains("succeeded"));
+    let path = tracks.to_str().unwrap();
+    let args = [
+        "stream",
+        path,
+        "--server",
+        &server.base,
+        "--json",
+        "--param",
+        "tau=0.5",
+    ];
+    let (stdout, stderr) = swarmtopo_ok(&args).await;
+    assert_eq!(stdout, report.report_json);
+    assert!(stderr.contains("succeeded"));
     server.stop().await;
 }
 

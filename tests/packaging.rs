@@ -325,28 +325,8 @@ async fn a_backup_made_while_serving_opens_with_every_job_intact() {
         .await;
 
     let dest = dir.path().join("backup");
-    let out = tokio::task::spawn_blocking({
-        let (data, dest) = (data.clone(), dest.clone());
-        move || {
-            Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
-                .args([
-                    "backup",
-                    dest.to_str().unwrap(),
-                    "--data-dir",
-                    data.to_str().unwrap(),
-                ])
-                .output()
-                .unwrap()
-        }
-    })
-    .await
-    .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let said = String::from_utf8_lossy(&out.stdout);
+    let (dest_s, data_s) = (dest.to_str().unwrap(), data.to_str().unwrap());
+    let (said, _) = swarmtopo_ok(&["backup", dest_s, "--data-dir", data_s]).await;
     assert!(said.contains("2 jobs and 1 recordings"), "{said}");
     let before = server.json("/v1/jobs").await;
     server.stop().await;

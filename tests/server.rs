@@ -36,18 +36,7 @@ async fn upload_submit_poll_report_equals_the_cli() {
     let served = server.get(&format!("/v1/jobs/{id}/report")).await;
     assert_eq!(served.status(), StatusCode::OK);
     let served = served.text().await.unwrap();
-    let cli = Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
-        .args([
-            "analyze",
-            tracks.to_str().unwrap(),
-            "--json",
-            "--param",
-            "tau=0.5",
-        ])
-        .output()
-        .unwrap();
-    assert!(cli.status.success());
-    assert_eq!(served, String::from_utf8(cli.stdout).unwrap());
+    assert_eq!(served, cli_report(&tracks, &["tau=0.5"]).await);
 
     let report: Value = serde_json::from_str(&served).unwrap();
     assert_eq!(done["verdict"], report["verdict"]);

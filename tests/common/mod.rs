@@ -50,6 +50,32 @@ pub fn serve_args(data_dir: &Path, extra: &[&str]) -> ServeArgs {
     }
 }
 
+/// Runs the binary with `args` off the async runtime (so a server in this process keeps
+/// serving), asserts that it succeeded, and returns its stdout and stderr.
+pub async fn swarmtopo_ok(args: &[&str]) -> (String, String) {
+    let args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+    let out = tokio::task::spawn_blocking(move || {
+        Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
+            .args(&args)
+            .output()
+            .unwrap()
+    })
+    .await
+    .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{stderr}");
+    (String::from_utf8(out.stdout).unwrap(), stderr)
+}
+
+/// What `swarmtopo analyze FILE --json` prints, with `--param` pairs.
+pub async fn cli_report(tracks: &Path, params: &[&str]) -> String {
+    let mut args = vec!["analyze", tracks.to_str().unwrap(), "--json"];
+    for p in params {
+        args.extend(["--param", p]);
+    }
+    swarmtopo_ok(&args).await.0
+}
+
 /// A server running in this process.
 pub struct Server {
     pub base: String,
