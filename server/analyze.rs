@@ -7,7 +7,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::Context as _;
 use clap::Args;
 use swarmtopo_pipeline::analysis::AnalysisError;
-use swarmtopo_pipeline::evaluate::evaluate;
+use swarmtopo_pipeline::clip::{ClipError, ClipLimits, clip_from_archive};
+use swarmtopo_pipeline::evaluate::{evaluate, identity_map, score_tracking};
 use swarmtopo_pipeline::smooth::{Boundary, Ccma, Kernel, ccma};
 use swarmtopo_pipeline::track::tracks_from_input;
 use swarmtopo_pipeline::tracks::{ParseLimits, TrackParseError, parse_tracks, tracks_to_csv};
@@ -17,7 +18,8 @@ use swarmtopo_pipeline::{Params, Report, TrackInput, Tracks, Truth, analyze};
 #[derive(Debug, Clone, Args)]
 pub struct AnalyzeArgs {
     /// Track file: CSV with a header naming t,id,x,y,z (any order), or NDJSON; without ids the
-    /// tracker assigns them.
+    /// tracker assigns them. Or a stereo clip archive (zip, tar, tar.gz with rig.json, left/,
+    /// right/): detected, triangulated and tracked first.
     pub input: PathBuf,
     /// Print the version-1 report as JSON instead of a summary.
     #[arg(long)]
@@ -36,11 +38,9 @@ pub struct AnalyzeArgs {
 /// Why a recording gave no report.
 #[derive(Debug, thiserror::Error)]
 pub enum InputError {
-    /// A stereo clip archive: this build has no vision front end.
-    #[error(
-        "stereo clip archives are not supported by this build yet; give a track file (CSV or NDJSON)"
-    )]
-    Archive,
+    /// The stereo clip is malformed (the error names the entry).
+    #[error("stereo clip: {0}")]
+    Clip(#[from] ClipError),
     /// The track file is malformed (the error names the line and field).
     #[error(transparent)]
     Parse(#[from] TrackParseError),
@@ -55,20 +55,96 @@ pub fn is_archive(bytes: &[u8]) -> bool {
 }
 
 /// Parses a track file; rows without ids go through the tracker. Also says whether they did.
+/// A stereo clip goes through the whole front end (see [`crate::vision`]).
 ///
 /// # Errors
-/// A malformed file (with the line and field), or a stereo archive.
+/// A malformed file (with the line and field) or clip (with the entry).
 pub fn tracks_from_bytes(bytes: &[u8], params: &Params) -> Result<(Tracks, bool), InputError> {
     if is_archive(bytes) {
-        return Err(InputError::Archive);
+        let clip = clip_from_archive(bytes, ClipLimits::default())?;
+        let (tracks, _) =
+            crate::vision::tracks_from_clip(&clip, params, &mut |_| {}, &AtomicBool::new(false))?;
+        return Ok((tracks, true));
     }
     let input = parse_tracks(bytes, ParseLimits::default())?;
     let tracked = matches!(input, TrackInput::Unlabeled(_));
     Ok((tracks_from_input(input, params), tracked))
 }
 
+/// What came before the analysis: tracks parsed (and perhaps tracked) or a clip's front end.
+struct Front {
+    tracks: Tracks,
+    /// The report's `input.kind`.
+    kind: &'static str,
+    /// Share of the progress already done.
+    share: f64,
+    note: Option<String>,
+    /// A clip's own truth and true positions.
+    truth: Option<Truth>,
+    truth_tracks: Option<Tracks>,
+}
+
+/// Share of a clip's progress taken by the front end (decode, detect, match): it dominates.
+const FRONT_SHARE: f64 = 0.8;
+
+fn front(
+    bytes: &[u8],
+    params: &Params,
+    progress: &mut dyn FnMut(&'static str, f64),
+    cancel: &AtomicBool,
+) -> Result<Front, InputError> {
+    if !is_archive(bytes) {
+        progress("parse", 0.0);
+        let (tracks, tracked) = tracks_from_bytes(bytes, params)?;
+        let note = tracked.then(|| {
+            format!(
+                "the rows carry no drone ids: the tracker formed {} tracks",
+                tracks.tracks.len()
+            )
+        });
+        return Ok(Front {
+            tracks,
+            kind: "tracks",
+            share: 0.1,
+            note,
+            truth: None,
+            truth_tracks: None,
+        });
+    }
+    progress("read", 0.0);
+    let clip = clip_from_archive(bytes, ClipLimits::default())?;
+    if cancel.load(Ordering::Relaxed) {
+        return Err(AnalysisError::Cancelled("detect").into());
+    }
+    progress("detect", 0.02);
+    let (tracks, stats) = crate::vision::tracks_from_clip(
+        &clip,
+        params,
+        &mut |f| progress("detect", 0.02 + (FRONT_SHARE - 0.02) * f),
+        cancel,
+    )?;
+    let note = format!(
+        "{} stereo pairs: {} detections left, {} right ({} left out as merged drones), {} triangulated; the tracker formed {} tracks",
+        stats.frames,
+        stats.left,
+        stats.right,
+        stats.merged,
+        stats.matched,
+        tracks.tracks.len()
+    );
+    Ok(Front {
+        tracks,
+        kind: "stereo",
+        share: FRONT_SHARE,
+        note: Some(note),
+        truth: clip.truth,
+        truth_tracks: clip.truth_tracks,
+    })
+}
+
 /// The whole analysis of a recording's bytes, as `swarmtopo analyze` and the server's workers
-/// run it: parse (and track), analyse, evaluate against `truth` when given. `progress(stage,
+/// run it: parse (and track) a track file, or run a stereo clip through the front end; analyse;
+/// evaluate against `truth` when given, else against a clip's own truth. `progress(stage,
 /// fraction)` is called as each stage starts; `cancel` is checked between stages.
 ///
 /// # Errors
@@ -80,29 +156,40 @@ pub fn report_from_bytes(
     progress: &mut dyn FnMut(&'static str, f64),
     cancel: &AtomicBool,
 ) -> Result<(Report, Tracks), InputError> {
-    progress("parse", 0.0);
-    let (tracks, tracked) = tracks_from_bytes(bytes, params)?;
+    let front = front(bytes, params, progress, cancel)?;
     if cancel.load(Ordering::Relaxed) {
         return Err(AnalysisError::Cancelled("resample").into());
     }
+    let tracks = front.tracks;
+    let share = front.share;
     let mut report = analyze(
         &tracks,
         params,
-        &mut |stage, f| progress(stage.name(), 0.1 + 0.9 * f),
+        &mut |stage, f| progress(stage.name(), share + (1.0 - share) * f),
         cancel,
     )?;
-    if tracked {
-        report.notes.push(format!(
-            "the rows carry no drone ids: the tracker formed {} tracks",
-            tracks.tracks.len()
-        ));
-    }
-    if let Some(truth) = truth {
+    report.input.kind = front.kind;
+    report.notes.extend(front.note);
+    if let Some(truth) = truth.or(front.truth.as_ref()) {
         let (t0, t1) = tracks.time_span().unwrap_or((0.0, 0.0));
-        report.evaluation = Some(evaluate(&report.findings(), truth, t0, t1));
+        // The tracker names the drones of a clip: with the true positions its names are mapped
+        // to the truth's before scoring; without them, names are compared as they are.
+        let mut found = report.findings();
+        if let Some(true_tracks) = &front.truth_tracks {
+            found = found.renamed(&identity_map(&tracks, true_tracks, TRACKING_MATCH_M));
+        }
+        let mut evaluation = evaluate(&found, truth, t0, t1);
+        evaluation.tracking = front
+            .truth_tracks
+            .as_ref()
+            .map(|true_tracks| score_tracking(&tracks, true_tracks, TRACKING_MATCH_M));
+        report.evaluation = Some(evaluation);
     }
     Ok((report, tracks))
 }
+
+/// A tracked point farther than this from every true drone is a false track, metres.
+pub const TRACKING_MATCH_M: f64 = 0.5;
 
 /// Reads and parses a track file (see [`tracks_from_bytes`]).
 ///
@@ -143,14 +230,16 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     };
     let bytes =
         std::fs::read(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
-    let (report, tracks) = report_from_bytes(
+    let mut bar = ProgressBar::new();
+    let result = report_from_bytes(
         &bytes,
         &params,
         truth.as_ref(),
-        &mut |_, _| {},
+        &mut |stage, f| bar.show(stage, f),
         &AtomicBool::new(false),
-    )
-    .with_context(|| args.input.display().to_string())?;
+    );
+    bar.finish();
+    let (report, tracks) = result.with_context(|| args.input.display().to_string())?;
     if let Some(path) = &args.tracks_out {
         std::fs::write(path, tracks_to_csv(&tracks))
             .with_context(|| format!("writing {}", path.display()))?;
@@ -161,6 +250,42 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         print!("{}", summary(&report));
     }
     Ok(())
+}
+
+/// A progress bar on standard error, drawn only when it is a terminal.
+struct ProgressBar {
+    on: bool,
+    last: Option<(&'static str, u32)>,
+}
+
+impl ProgressBar {
+    fn new() -> ProgressBar {
+        use std::io::IsTerminal as _;
+        ProgressBar {
+            on: std::io::stderr().is_terminal(),
+            last: None,
+        }
+    }
+
+    fn show(&mut self, stage: &'static str, fraction: f64) {
+        let percent = (fraction.clamp(0.0, 1.0) * 100.0) as u32;
+        if !self.on || self.last == Some((stage, percent)) {
+            return;
+        }
+        self.last = Some((stage, percent));
+        let filled = (percent / 4) as usize;
+        eprint!(
+            "\r[{}{}] {percent:3} % {stage:<10}",
+            "#".repeat(filled),
+            " ".repeat(25 - filled)
+        );
+    }
+
+    fn finish(&mut self) {
+        if self.on && self.last.is_some() {
+            eprint!("\r{}\r", " ".repeat(48));
+        }
+    }
 }
 
 /// The readable summary of a report.

@@ -401,8 +401,8 @@ fn created(recording: &Recording, new: bool) -> Response {
 /// The raw body (Content-Type `text/csv`, `application/x-ndjson`, `application/zip`,
 /// `application/x-tar`, `application/gzip`, or `application/octet-stream` to let the bytes
 /// decide) or `multipart/form-data` with a `file` part. Track files are checked before they are
-/// stored; the same bytes twice give the same recording (200 instead of 201). Stereo clips are
-/// refused by this build (415).
+/// stored, stereo clips are read and their first pair decoded; the same bytes twice give the
+/// same recording (200 instead of 201). A Content-Type that is none of these gets 415.
 #[utoipa::path(post, path = "/v1/recordings", tag = "recordings",
     request_body(description = "The recording's bytes", content(
         (String = "text/csv"), (String = "application/x-ndjson"), (String = "multipart/form-data"))),
@@ -412,7 +412,7 @@ fn created(recording: &Recording, new: bool) -> Response {
         (status = 401, body = Problem, content_type = "application/problem+json"),
         (status = 413, body = Problem, content_type = "application/problem+json"),
         (status = 415, body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Malformed track file (line and field named)", body = Problem,
+        (status = 422, description = "Malformed track file (line and field named) or stereo clip (entry named)", body = Problem,
             content_type = "application/problem+json")),
     security(("bearer" = [])))]
 async fn upload_recording(

@@ -32,6 +32,13 @@ pub struct ExperimentsArgs {
     /// Set an analysis parameter for every run, e.g. --param tau=0.6 (repeatable).
     #[arg(long = "param", value_name = "NAME=VALUE")]
     pub params: Vec<String>,
+    /// Run the camera experiments instead: rendered 800×800 stereo clips through the whole
+    /// front end, at camera distances of 2-6 m (the paper's 5.1.6) and with static occluders.
+    #[arg(long)]
+    pub camera: bool,
+    /// With --camera: frames per second of the rendered clips.
+    #[arg(long, default_value_t = 15.0)]
+    pub fps: f64,
 }
 
 /// One row of the table.
@@ -239,12 +246,198 @@ fn run_one(cfg: &SimConfig, params: &Params) -> anyhow::Result<Outcome> {
     })
 }
 
+/// A row of the camera table: where the rig is and what is in the way.
+struct CameraRow {
+    name: String,
+    paper: &'static str,
+    height_m: f64,
+    occluders: usize,
+}
+
+/// The scores of one rendered run.
+#[derive(Debug, Clone, Copy, Default)]
+struct CameraOutcome {
+    verdict: f64,
+    rmse_m: f64,
+    id_switches: f64,
+    mota: f64,
+    idf1: f64,
+    turn_r: f64,
+    pairs_per_s: f64,
+}
+
+/// The paper's three topologies, in turn.
+const PAPER_TOPOLOGIES: [TopologySpec; 3] = [
+    TopologySpec::StarArms,
+    TopologySpec::Ring,
+    TopologySpec::Mesh,
+];
+
+fn run_camera(
+    args: &ExperimentsArgs,
+    row: &CameraRow,
+    seed: u64,
+    params: &Params,
+) -> anyhow::Result<CameraOutcome> {
+    let cfg = SimConfig {
+        seed,
+        duration_s: args.duration,
+        rate_hz: args.fps,
+        arena_m: 4.0,
+        speed_mps: 0.3,
+        topology: PAPER_TOPOLOGIES[(seed as usize) % PAPER_TOPOLOGIES.len()].clone(),
+        ..SimConfig::default()
+    };
+    let run = simulate(&cfg)?;
+    let render = swarmtopo_sim::RenderConfig {
+        camera_height_m: row.height_m,
+        occluders: row.occluders,
+        seed,
+        ..swarmtopo_sim::RenderConfig::default()
+    };
+    let mut clip = std::io::Cursor::new(Vec::new());
+    swarmtopo_sim::render_clip(&run, cfg.rate_hz, cfg.altitude_m, &render, &mut clip)?;
+    let started = std::time::Instant::now();
+    let (report, _) = crate::analyze::report_from_bytes(
+        clip.get_ref(),
+        params,
+        Some(&run.truth),
+        &mut |_, _| {},
+        &AtomicBool::new(false),
+    )?;
+    let seconds = started.elapsed().as_secs_f64();
+    let ev = report
+        .evaluation
+        .ok_or_else(|| anyhow::anyhow!("no evaluation"))?;
+    let tracking = ev
+        .tracking
+        .ok_or_else(|| anyhow::anyhow!("no tracking score"))?;
+    let pairs = run
+        .truth_tracks
+        .tracks
+        .first()
+        .map_or(0, |t| t.points.len());
+    Ok(CameraOutcome {
+        verdict: f64::from(u8::from(ev.verdict_correct)),
+        rmse_m: tracking.rmse_m,
+        id_switches: tracking.id_switches as f64,
+        mota: tracking.mota,
+        idf1: tracking.idf1,
+        turn_r: ev.turns.recall,
+        pairs_per_s: pairs as f64 / seconds,
+    })
+}
+
+/// Runs `work(i)` for `0..n` on `threads` threads; the results in order.
+fn parallel<T: Send>(
+    n: usize,
+    threads: usize,
+    work: &(dyn Fn(usize) -> anyhow::Result<T> + Sync),
+) -> anyhow::Result<Vec<T>> {
+    let next = Mutex::new(0usize);
+    let out: Mutex<Vec<Option<anyhow::Result<T>>>> = Mutex::new((0..n).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for _ in 0..threads.max(1) {
+            scope.spawn(|| {
+                loop {
+                    let i = {
+                        let mut k = next.lock().unwrap_or_else(|e| e.into_inner());
+                        let i = *k;
+                        *k += 1;
+                        i
+                    };
+                    if i >= n {
+                        break;
+                    }
+                    let r = work(i);
+                    out.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(r);
+                }
+            });
+        }
+    });
+    out.into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .into_iter()
+        .map(|r| r.unwrap_or_else(|| Err(anyhow::anyhow!("a run did not finish"))))
+        .collect()
+}
+
+fn run_camera_table(args: &ExperimentsArgs, params: &Params, threads: usize) -> anyhow::Result<()> {
+    let mut rows: Vec<CameraRow> = [2.0, 3.0, 4.0, 5.0, 6.0]
+        .into_iter()
+        .map(|h| CameraRow {
+            name: format!("camera {h} m above the swarm (5.1.6)"),
+            paper: if h == 3.0 { "best" } else { "" },
+            height_m: h,
+            occluders: 0,
+        })
+        .collect();
+    rows.extend([3, 6].map(|k| CameraRow {
+        name: format!("camera 4 m, {k} static occluders of 1 m"),
+        paper: "",
+        height_m: 4.0,
+        occluders: k,
+    }));
+    let seeds: Vec<u64> = (args.first_seed..args.first_seed + args.seeds).collect();
+    let jobs: Vec<(usize, u64)> = (0..rows.len())
+        .flat_map(|r| seeds.iter().map(move |&s| (r, s)))
+        .collect();
+    // Each run's front end uses two threads of its own.
+    let started = std::time::Instant::now();
+    let outs = parallel(jobs.len(), threads.div_ceil(2), &|i| {
+        let (r, seed) = jobs[i];
+        run_camera(args, &rows[r], seed, params)
+    })?;
+    println!(
+        "| experiment | paper | runs | verdict | tracking RMSE | ID switches | MOTA | IDF1 | turn R | pairs/s |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for (r, row) in rows.iter().enumerate() {
+        let mine: Vec<&CameraOutcome> = jobs
+            .iter()
+            .zip(&outs)
+            .filter(|((k, _), _)| *k == r)
+            .map(|(_, o)| o)
+            .collect();
+        let mean = |f: fn(&CameraOutcome) -> f64| {
+            mine.iter().map(|o| f(o)).sum::<f64>() / mine.len().max(1) as f64
+        };
+        println!(
+            "| {} | {} | {} | {:.0} % | {:.1} cm | {:.1} | {:.3} | {:.3} | {:.2} | {:.0} |",
+            row.name,
+            row.paper,
+            mine.len(),
+            100.0 * mean(|o| o.verdict),
+            100.0 * mean(|o| o.rmse_m),
+            mean(|o| o.id_switches),
+            mean(|o| o.mota),
+            mean(|o| o.idf1),
+            mean(|o| o.turn_r),
+            mean(|o| o.pairs_per_s),
+        );
+    }
+    println!();
+    println!(
+        "800×800 JPEG clips at {} fps, {} s each, baseline 0.6 m, field of view fitted to the flight; {:.0} s",
+        args.fps,
+        args.duration,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
 /// Runs every row and prints the table.
 ///
 /// # Errors
 /// A bad parameter or a failed simulation.
 pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
     let params = crate::analyze::params_from(&args.params)?;
+    if args.camera {
+        let threads = args
+            .threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        return run_camera_table(args, &params, threads);
+    }
     let rows = rows(args.duration);
     let jobs: Vec<(usize, u64)> = (0..rows.len())
         .flat_map(|r| (args.first_seed..args.first_seed + args.seeds).map(move |s| (r, s)))

@@ -1015,6 +1015,19 @@ pub fn report_from_value(r: &Value) -> pb::Report {
                 .then(|| score_from_value(&e["segments"]["edges"])),
             segment_agreement: num(&e["segments"]["agreement"]),
             has_segments: !e["segments"].is_null(),
+            tracking: e["tracking"].as_object().map(|t| {
+                let count = |k: &str| t.get(k).and_then(serde_json::Value::as_u64).unwrap_or(0);
+                let real = |k: &str| t.get(k).and_then(serde_json::Value::as_f64).unwrap_or(0.0);
+                pb::TrackingScore {
+                    rmse_m: real("rmse_m"),
+                    id_switches: count("id_switches"),
+                    mota: real("mota"),
+                    idf1: real("idf1"),
+                    matched: count("matched"),
+                    truth_points: count("truth_points"),
+                    tracked_points: count("tracked_points"),
+                }
+            }),
         }),
         report_json: String::new(),
     }

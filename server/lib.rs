@@ -20,4 +20,5 @@ pub mod simulate;
 pub mod store;
 pub mod stream;
 pub mod upload;
+pub mod vision;
 pub mod worker;

@@ -9,8 +9,8 @@ use swarmtopo_pipeline::tracks::{
     detections_to_csv, detections_to_ndjson, tracks_to_csv, tracks_to_ndjson,
 };
 use swarmtopo_sim::{
-    DelaySpec, InitiatorSpec, SimConfig, SimRun, TopologyChange, TopologySpec, parse_edge_list,
-    simulate,
+    DelaySpec, FrameFormat, InitiatorSpec, RenderConfig, SimConfig, SimRun, TopologyChange,
+    TopologySpec, parse_edge_list, render_clip, simulate,
 };
 
 /// Settings of `swarmtopo simulate`. The defaults are [`SimConfig::default`]'s.
@@ -33,9 +33,10 @@ pub struct SimulateArgs {
     /// Folder to write tracks.csv (or tracks.ndjson) and truth.json into; created if missing.
     #[arg(long, default_value = "sim-out")]
     pub out: PathBuf,
-    /// Encoding of the tracks file.
-    #[arg(long, value_enum, default_value_t = Format::Csv)]
-    pub format: Format,
+    /// Encoding of the tracks file (csv, ndjson) or, with --render, of the frames (jpg, png)
+    /// [default: csv, or jpg with --render].
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
     /// Sampling rate of the tracks, hertz.
     #[arg(long, default_value_t = 30.0)]
     pub rate: f64,
@@ -64,9 +65,10 @@ pub struct SimulateArgs {
     /// Least time from the last turn of a manoeuvre to the start of the next, seconds.
     #[arg(long, default_value_t = 3.0)]
     pub settle: f64,
-    /// Cruise speed, metres per second.
-    #[arg(long, default_value_t = 0.5)]
-    pub speed: f64,
+    /// Cruise speed, metres per second [default: 0.5, or 0.3 with --render, so that the swarm
+    /// stays in view].
+    #[arg(long)]
+    pub speed: Option<f64>,
     /// Standard deviation of the slow speed variation, as a fraction of the cruise speed.
     #[arg(long, default_value_t = 0.1)]
     pub speed_var: f64,
@@ -114,21 +116,61 @@ pub struct SimulateArgs {
     /// Gain pulling each drone back to its formation slot, per second.
     #[arg(long, default_value_t = 0.5)]
     pub formation_gain: f64,
-    /// Side of the square arena, metres; manoeuvres turn the swarm back towards its centre.
-    #[arg(long, default_value_t = 12.0)]
-    pub arena: f64,
+    /// Side of the square arena, metres; manoeuvres turn the swarm back towards its centre
+    /// [default: 12, or 4 with --render, so that the swarm stays in view].
+    #[arg(long)]
+    pub arena: Option<f64>,
     /// Flight altitude, metres.
     #[arg(long, default_value_t = 0.5)]
     pub altitude: f64,
+    /// Render the flight as a stereo clip archive (zip) at this path instead of writing tracks:
+    /// rig.json, left/ and right/ frames, truth.json and truth_tracks.csv.
+    #[arg(long, value_name = "CLIP.zip")]
+    pub render: Option<PathBuf>,
+    /// With --render: height of the cameras above the flight altitude, metres.
+    #[arg(long, default_value_t = 4.0)]
+    pub camera_height: f64,
+    /// With --render: distance between the two cameras, metres.
+    #[arg(long, default_value_t = 0.6)]
+    pub baseline: f64,
+    /// With --render: width and height of each image, pixels.
+    #[arg(long, default_value_t = 800)]
+    pub size: u32,
+    /// With --render: frames per second (the flight is sampled at this rate).
+    #[arg(long, default_value_t = 15.0)]
+    pub fps: f64,
+    /// With --render: horizontal field of view, degrees [default: the widest view the flight
+    /// needs, so that every drone stays in both images].
+    #[arg(long)]
+    pub fov: Option<f64>,
+    /// With --render: number of static occluders (boards between the swarm and the cameras).
+    #[arg(long, default_value_t = 0)]
+    pub occluders: usize,
+    /// With --render: side of each occluder, metres.
+    #[arg(long, default_value_t = 1.0)]
+    pub occluder_size: f64,
+    /// With --render: rotor-tip-to-rotor-tip size of a drone, metres.
+    #[arg(long, default_value_t = 0.2)]
+    pub drone_size: f64,
+    /// With --render: standard deviation of the sensor noise, gray levels.
+    #[arg(long, default_value_t = 2.0)]
+    pub pixel_noise: f64,
+    /// With --render and --format jpg: JPEG quality, 1-100.
+    #[arg(long, default_value_t = 90)]
+    pub jpeg_quality: u8,
 }
 
-/// Encodings of the tracks file.
+/// Encodings of the tracks file, or of the frames of a rendered clip.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Format {
     /// tracks.csv with a header `t,id,x,y,z`.
     Csv,
     /// tracks.ndjson, one JSON object per row.
     Ndjson,
+    /// Rendered frames as JPEG.
+    Jpg,
+    /// Rendered frames as PNG.
+    Png,
 }
 
 /// Reads a topology name; `edges:FILE` reads and parses the file.
@@ -188,9 +230,15 @@ impl SimulateArgs {
             topology,
             seed: self.seed,
             duration_s: self.duration,
-            rate_hz: self.rate,
+            rate_hz: if self.render.is_some() {
+                self.fps
+            } else {
+                self.rate
+            },
             spacing_m: self.spacing,
-            speed_mps: self.speed,
+            speed_mps: self
+                .speed
+                .unwrap_or(if self.render.is_some() { 0.3 } else { 0.5 }),
             speed_variation: self.speed_var,
             wiggle_deg: self.wiggle,
             minor_turns_per_min: self.minor_turns,
@@ -214,7 +262,9 @@ impl SimulateArgs {
             change,
             response_s: self.response,
             formation_gain: self.formation_gain,
-            arena_m: self.arena,
+            arena_m: self
+                .arena
+                .unwrap_or(if self.render.is_some() { 4.0 } else { 12.0 }),
             altitude_m: self.altitude,
         })
     }
@@ -222,11 +272,12 @@ impl SimulateArgs {
 
 /// The files of one simulated run, as bytes: (file name, contents).
 pub fn files(run: &SimRun, format: Format) -> Vec<(&'static str, String)> {
-    let tracks = match (&run.observed, format) {
-        (TrackInput::Labeled(t), Format::Csv) => ("tracks.csv", tracks_to_csv(t)),
-        (TrackInput::Labeled(t), Format::Ndjson) => ("tracks.ndjson", tracks_to_ndjson(t)),
-        (TrackInput::Unlabeled(d), Format::Csv) => ("tracks.csv", detections_to_csv(d)),
-        (TrackInput::Unlabeled(d), Format::Ndjson) => ("tracks.ndjson", detections_to_ndjson(d)),
+    let ndjson = format == Format::Ndjson;
+    let tracks = match (&run.observed, ndjson) {
+        (TrackInput::Labeled(t), false) => ("tracks.csv", tracks_to_csv(t)),
+        (TrackInput::Labeled(t), true) => ("tracks.ndjson", tracks_to_ndjson(t)),
+        (TrackInput::Unlabeled(d), false) => ("tracks.csv", detections_to_csv(d)),
+        (TrackInput::Unlabeled(d), true) => ("tracks.ndjson", detections_to_ndjson(d)),
     };
     let mut out = vec![tracks, ("truth.json", run.truth.to_json())];
     if matches!(run.observed, TrackInput::Unlabeled(_)) {
@@ -242,7 +293,17 @@ pub fn files(run: &SimRun, format: Format) -> Vec<(&'static str, String)> {
 pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     let cfg = args.config()?;
     let run = simulate(&cfg)?;
-    write_files(&args.out, &files(&run, args.format))?;
+    if let Some(path) = &args.render {
+        return render(args, &cfg, &run, path);
+    }
+    let format = match args.format {
+        None | Some(Format::Csv) => Format::Csv,
+        Some(Format::Ndjson) => Format::Ndjson,
+        Some(f @ (Format::Jpg | Format::Png)) => {
+            anyhow::bail!("--format {f:?} is a frame format: it needs --render CLIP.zip")
+        }
+    };
+    write_files(&args.out, &files(&run, format))?;
     let rows = match &run.observed {
         TrackInput::Labeled(t) => t.point_count(),
         TrackInput::Unlabeled(d) => d.points.len(),
@@ -268,6 +329,74 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         );
     }
     println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// The renderer's settings these arguments ask for.
+///
+/// # Errors
+/// A track format given for frames.
+pub fn render_config(args: &SimulateArgs) -> anyhow::Result<RenderConfig> {
+    let format = match args.format {
+        None | Some(Format::Jpg) => FrameFormat::Jpeg(args.jpeg_quality),
+        Some(Format::Png) => FrameFormat::Png,
+        Some(f) => anyhow::bail!("--format {f:?} is a track format; frames are jpg or png"),
+    };
+    Ok(RenderConfig {
+        camera_height_m: args.camera_height,
+        baseline_m: args.baseline,
+        size_px: args.size,
+        fov_deg: args.fov,
+        format,
+        drone_span_m: args.drone_size,
+        noise_gray: args.pixel_noise,
+        occluders: args.occluders,
+        occluder_m: args.occluder_size,
+        seed: args.seed,
+    })
+}
+
+fn render(args: &SimulateArgs, cfg: &SimConfig, run: &SimRun, path: &Path) -> anyhow::Result<()> {
+    let render = render_config(args)?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let summary = render_clip(
+        run,
+        cfg.rate_hz,
+        cfg.altitude_m,
+        &render,
+        std::io::BufWriter::new(file),
+    )
+    .with_context(|| format!("rendering {}", path.display()))?;
+    let fov = 2.0 * (f64::from(render.size_px) / 2.0 / summary.rig.focal_px).atan();
+    println!(
+        "rendered {} drones over {} s ({}, {} links, {} turns): {} stereo pairs of {}×{} px at {} fps, focal {:.1} px ({:.1}° field of view), baseline {} m, {} m above the swarm{}",
+        run.truth.drones.len(),
+        cfg.duration_s,
+        run.truth.topology,
+        run.truth.edges.len(),
+        run.truth.turns.len(),
+        summary.frames,
+        render.size_px,
+        render.size_px,
+        cfg.rate_hz,
+        summary.rig.focal_px,
+        fov.to_degrees(),
+        render.baseline_m,
+        render.camera_height_m,
+        if render.occluders > 0 {
+            format!(
+                ", {} occluders hiding {} drone images",
+                render.occluders, summary.occluded
+            )
+        } else {
+            String::new()
+        }
+    );
+    println!("wrote {}", path.display());
     Ok(())
 }
 

@@ -14,6 +14,7 @@ use crate::analyze::is_archive;
 use crate::error::ApiError;
 use crate::model::Recording;
 use crate::store::{NewRecording, Store, hex, new_id};
+use swarmtopo_pipeline::clip::{ClipError, ClipLimits, clip_from_archive};
 
 /// An upload on disk, removed when dropped unless it was moved into the store.
 #[derive(Debug)]
@@ -180,12 +181,27 @@ where
     .await;
 }
 
-/// Checks an upload and stores it as a recording: `true` when it is new. Track files must parse
-/// (the error names the line and field); stereo clips are refused by this build.
+/// Checks a stereo clip as far as can be done quickly: the archive, its names, sizes and
+/// ratio, rig.json, frames.csv, truth files, image sizes, and the first pair decodes.
 ///
 /// # Errors
-/// [`ApiError::Invalid`] for an empty or malformed track file, [`ApiError::UnsupportedMedia`]
-/// for a stereo clip, [`ApiError::Internal`] when the disk or database fails.
+/// What is wrong, naming the entry.
+pub fn check_clip(bytes: &[u8]) -> Result<(), ClipError> {
+    let clip = clip_from_archive(bytes, ClipLimits::default())?;
+    if let Some(first) = clip.frames.first() {
+        first.decode_gray(false)?;
+        first.decode_gray(true)?;
+    }
+    Ok(())
+}
+
+/// Checks an upload and stores it as a recording: `true` when it is new. Track files must parse
+/// (the error names the line and field); stereo clips must pass [`check_clip`] (the error
+/// names the entry).
+///
+/// # Errors
+/// [`ApiError::Invalid`] for an empty or malformed track file or clip, [`ApiError::Internal`]
+/// when the disk or database fails.
 pub async fn store_upload(
     store: &Store,
     upload: TempUpload,
@@ -211,11 +227,8 @@ pub async fn store_upload(
             None => sniffed,
         };
         if format.kind() == "stereo" {
-            return Err(ApiError::UnsupportedMedia(
-                "stereo clip archives are not supported by this build yet; upload a track file \
-                 (text/csv or application/x-ndjson)"
-                    .to_string(),
-            ));
+            check_clip(&bytes).map_err(|e| ApiError::Invalid(format!("stereo clip: {e}")))?;
+            return Ok(format);
         }
         parse_tracks(&bytes, ParseLimits::default())
             .map_err(|e| ApiError::Invalid(format!("track file: {e}")))?;

@@ -183,11 +183,6 @@ impl Worker {
             Ok(b) => b,
             Err(e) => return Finished::Failed(format!("the recording's bytes are gone: {e}")),
         };
-        if job.kind != "tracks" {
-            return Finished::Failed(
-                "stereo clips are not supported by this build yet".to_string(),
-            );
-        }
         let params = match params_from_json(&job.params) {
             Ok(p) => p,
             Err(e) => return Finished::Failed(e),

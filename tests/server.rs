@@ -479,8 +479,8 @@ async fn malformed_input_is_a_problem_and_stores_nothing() {
         (
             zip.clone(),
             "application/zip",
-            StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "stereo",
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "stereo clip: the archive is damaged",
         ),
         (zip, "text/csv", StatusCode::UNPROCESSABLE_ENTITY, "archive"),
         (

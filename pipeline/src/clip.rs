@@ -70,6 +70,9 @@ pub struct Clip {
     pub frames: Vec<ClipFrame>,
     /// The truth, when the archive holds one.
     pub truth: Option<Truth>,
+    /// The true positions (`truth_tracks.csv`, labeled `t,id,x,y,z`), when the archive holds
+    /// them: the tracking is then scored against them.
+    pub truth_tracks: Option<crate::Tracks>,
 }
 
 /// Why an archive was refused. Every variant about an entry names it.
@@ -157,6 +160,9 @@ pub enum ClipError {
     /// `truth.json` is wrong.
     #[error("truth.json: {0}")]
     Truth(#[from] TruthError),
+    /// `truth_tracks.csv` is wrong (or has rows without ids).
+    #[error("truth_tracks.csv: {0}")]
+    TruthTracks(String),
     /// An image that does not decode.
     #[error("entry {entry:?}: not a readable PNG or JPEG image: {detail}")]
     Image {
@@ -430,6 +436,18 @@ pub fn clip_from_archive(bytes: &[u8], limits: ClipLimits) -> Result<Clip, ClipE
         .remove("truth.json")
         .map(|t| Truth::from_json(&t))
         .transpose()?;
+    let truth_tracks = files
+        .remove("truth_tracks.csv")
+        .map(
+            |t| match crate::tracks::parse_tracks(&t, crate::tracks::ParseLimits::default()) {
+                Ok(crate::TrackInput::Labeled(tracks)) => Ok(tracks),
+                Ok(crate::TrackInput::Unlabeled(_)) => Err(ClipError::TruthTracks(
+                    "the rows carry no drone ids".to_string(),
+                )),
+                Err(e) => Err(ClipError::TruthTracks(e.to_string())),
+            },
+        )
+        .transpose()?;
     let times = files
         .remove("frames.csv")
         .map(|c| frame_times(&c))
@@ -488,7 +506,12 @@ pub fn clip_from_archive(bytes: &[u8], limits: ClipLimits) -> Result<Clip, ClipE
             right: r,
         });
     }
-    Ok(Clip { rig, frames, truth })
+    Ok(Clip {
+        rig,
+        frames,
+        truth,
+        truth_tracks,
+    })
 }
 
 impl ClipFrame {

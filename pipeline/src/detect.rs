@@ -2,7 +2,8 @@
 //! [`Detector`] trait. A background model (per-pixel median of the first frames, then a slow
 //! running average where nothing is detected), the absolute difference to it, a threshold,
 //! connected components, and for each component of plausible size a sub-pixel centroid
-//! weighted by the difference, and its bounding box.
+//! weighted by the difference (saturating at twice the threshold, so that the ground behind a
+//! drone does not pull its centroid), and its bounding box.
 //!
 //! Pixels: u right, v down, the centre of pixel (i, j) at (i, j).
 
@@ -114,6 +115,7 @@ impl Detector for BackgroundDetector {
         let mut label = vec![u32::MAX; w * h];
         let mut found = Vec::new();
         let mut stack = Vec::new();
+        let saturation = 2.0 * f64::from(self.settings.threshold);
         for start in 0..w * h {
             if !fg[start] || label[start] != u32::MAX {
                 continue;
@@ -126,10 +128,13 @@ impl Detector for BackgroundDetector {
             while let Some(i) = stack.pop() {
                 let (u, v) = (i % w, i / w);
                 let d = f64::from(diff[i]);
+                // The weight saturates: inside the drone every pixel counts once whatever
+                // the ground behind it, and edge pixels count by how much of them it covers.
+                let wgt = (d / saturation).min(1.0);
                 area += 1;
-                sw += d;
-                su += d * u as f64;
-                sv += d * v as f64;
+                sw += wgt;
+                su += wgt * u as f64;
+                sv += wgt * v as f64;
                 sd += d;
                 bbox = [
                     bbox[0].min(u as u32),

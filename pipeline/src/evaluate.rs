@@ -111,6 +111,8 @@ pub struct Evaluation {
     pub verdict_correct: bool,
     /// Segment scores, when the truth has segments.
     pub segments: Option<SegmentScore>,
+    /// Tracking against the true positions, for stereo clips that carry them.
+    pub tracking: Option<TrackingScore>,
 }
 
 /// Scores an analysis against its truth over the flight `[start_s, end_s)`.
@@ -135,6 +137,7 @@ pub fn evaluate(found: &Findings, truth: &Truth, start_s: f64, end_s: f64) -> Ev
         truth_topology: truth.topology,
         verdict_correct: found.topology == truth.topology,
         segments,
+        tracking: None,
     }
 }
 
@@ -274,12 +277,117 @@ pub struct TrackingScore {
     pub id_switches: usize,
     /// 1 − (misses + false tracks + switches) / true points.
     pub mota: f64,
+    /// Identity F1: 2·IDTP / (true points + tracked points), with each track given to one true
+    /// drone for the whole flight (the assignment that maximises IDTP, the points within the
+    /// distance of the drone they are given to).
+    pub idf1: f64,
     /// Matched points.
     pub matched: usize,
     /// True points (every sample of every drone, hidden ones included).
     pub truth_points: usize,
     /// Tracked points.
     pub tracked_points: usize,
+}
+
+/// The points of each frame (keyed by microsecond): (track index, position).
+type Frames = BTreeMap<i64, Vec<(usize, [f64; 3])>>;
+
+fn frames(tracks: &crate::Tracks) -> Frames {
+    let mut m: Frames = BTreeMap::new();
+    for (i, tr) in tracks.tracks.iter().enumerate() {
+        for p in &tr.points {
+            m.entry((p.t * 1e6).round() as i64)
+                .or_default()
+                .push((i, [p.x, p.y, p.z]));
+        }
+    }
+    m
+}
+
+/// Frames where true drone i and track j are within `max_dist_m`: `[i][j]`.
+fn together(
+    truth: &Frames,
+    found: &Frames,
+    n_truth: usize,
+    n_found: usize,
+    max_dist_m: f64,
+) -> Vec<Vec<usize>> {
+    let mut out = vec![vec![0usize; n_found]; n_truth];
+    for (k, t_pts) in truth {
+        let Some(f_pts) = found.get(k) else { continue };
+        for (ti, a) in t_pts {
+            for (fi, b) in f_pts {
+                let d2 = (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
+                if d2 <= max_dist_m * max_dist_m {
+                    out[*ti][*fi] += 1;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Each true drone's track for the whole flight: the one-to-one assignment that maximises the
+/// frames they spend together.
+fn identity_assignment(together: &[Vec<usize>]) -> Vec<Option<usize>> {
+    let most = together.iter().flatten().copied().max().unwrap_or(0);
+    let cost: Vec<Vec<Option<f64>>> = together
+        .iter()
+        .map(|row| row.iter().map(|&c| Some((most - c) as f64)).collect())
+        .collect();
+    crate::track::assign(&cost)
+        .into_iter()
+        .enumerate()
+        .map(|(ti, m)| m.filter(|&fi| together[ti][fi] > 0))
+        .collect()
+}
+
+/// The true drone each track follows (track label → true label), by the identity assignment
+/// of IDF1; a track that follows none is left out. Tracks from unlabeled input are named by
+/// the tracker, so findings must be renamed by this before they are scored against a truth.
+pub fn identity_map(
+    found: &crate::Tracks,
+    truth: &crate::Tracks,
+    max_dist_m: f64,
+) -> BTreeMap<String, String> {
+    let together = together(
+        &frames(truth),
+        &frames(found),
+        truth.tracks.len(),
+        found.tracks.len(),
+        max_dist_m,
+    );
+    identity_assignment(&together)
+        .into_iter()
+        .enumerate()
+        .filter_map(|(ti, m)| {
+            m.map(|fi| (found.tracks[fi].id.clone(), truth.tracks[ti].id.clone()))
+        })
+        .collect()
+}
+
+impl Findings {
+    /// The findings with drones renamed by `map` (see [`identity_map`]); a drone the map does
+    /// not name keeps its name, marked so that it cannot collide with a true label.
+    pub fn renamed(&self, map: &BTreeMap<String, String>) -> Findings {
+        let name = |d: &String| map.get(d).cloned().unwrap_or_else(|| format!("track {d}"));
+        let edges = |es: &[Edge]| -> Vec<Edge> {
+            es.iter().map(|e| Edge(name(&e.0), name(&e.1))).collect()
+        };
+        Findings {
+            turns: self.turns.iter().map(|(d, t)| (name(d), *t)).collect(),
+            edges: edges(&self.edges),
+            topology: self.topology,
+            segments: self
+                .segments
+                .iter()
+                .map(|s| FoundSegment {
+                    edges: edges(&s.edges),
+                    ..s.clone()
+                })
+                .collect(),
+        }
+    }
 }
 
 /// Matches tracked points to true positions frame by frame (an optimal assignment, pairs
@@ -289,17 +397,6 @@ pub fn score_tracking(
     truth: &crate::Tracks,
     max_dist_m: f64,
 ) -> TrackingScore {
-    type Frame = Vec<(usize, [f64; 3])>;
-    let key = |t: f64| (t * 1e6).round() as i64;
-    let frames = |tracks: &crate::Tracks| {
-        let mut m: BTreeMap<i64, Frame> = BTreeMap::new();
-        for (i, tr) in tracks.tracks.iter().enumerate() {
-            for p in &tr.points {
-                m.entry(key(p.t)).or_default().push((i, [p.x, p.y, p.z]));
-            }
-        }
-        m
-    };
     let (ff, tf) = (frames(found), frames(truth));
     let (mut matched, mut sq, mut switches) = (0usize, 0.0, 0usize);
     let mut last: BTreeMap<usize, usize> = BTreeMap::new();
@@ -334,6 +431,12 @@ pub fn score_tracking(
     }
     let truth_points = truth.point_count();
     let tracked_points = found.point_count();
+    let together = together(&tf, &ff, truth.tracks.len(), found.tracks.len(), max_dist_m);
+    let idtp: usize = identity_assignment(&together)
+        .into_iter()
+        .enumerate()
+        .filter_map(|(ti, m)| m.map(|fi| together[ti][fi]))
+        .sum();
     let misses = truth_points - matched.min(truth_points);
     let false_tracks = tracked_points - matched.min(tracked_points);
     TrackingScore {
@@ -345,6 +448,11 @@ pub fn score_tracking(
         id_switches: switches,
         mota: if truth_points > 0 {
             1.0 - (misses + false_tracks + switches) as f64 / truth_points as f64
+        } else {
+            0.0
+        },
+        idf1: if truth_points + tracked_points > 0 {
+            2.0 * idtp as f64 / (truth_points + tracked_points) as f64
         } else {
             0.0
         },

@@ -43,6 +43,7 @@ pub mod track;
 pub mod tracks;
 pub mod truth;
 pub mod turns;
+pub mod vision;
 
 pub use analysis::{AnalysisError, Stage, analyze};
 pub use params::Params;

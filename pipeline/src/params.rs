@@ -48,6 +48,15 @@ pub struct Params {
     pub edge_min_rate: f64,
     /// … and at least this many episodes' worth of support.
     pub edge_min_support: f64,
+    /// Stereo clips: frames spread over the clip whose per-pixel median is each camera's
+    /// background.
+    pub background_frames: usize,
+    /// Stereo clips: smallest difference to the background that is foreground, gray levels.
+    pub detect_threshold: f64,
+    /// Stereo clips: smallest blob that is a drone, pixels.
+    pub detect_min_area_px: usize,
+    /// Stereo clips: largest row difference of a left and right detection of one drone, pixels.
+    pub stereo_row_tol_px: f64,
     /// Gate of the tracker on the squared Mahalanobis distance (χ², 3 degrees of freedom; 11.34
     /// is its 99 % point).
     pub track_gate: f64,
@@ -55,6 +64,9 @@ pub struct Params {
     pub track_confirm_hits: usize,
     /// A confirmed track unseen for longer than this is ended, seconds.
     pub track_coast_s: f64,
+    /// A track spanning less than this is dropped (a ghost of blobs merging and splitting),
+    /// seconds.
+    pub track_min_s: f64,
     /// Standard deviation of the tracker's white acceleration, metres per second squared.
     pub track_accel_mps2: f64,
     /// Standard deviation of detection noise assumed by the tracker, metres.
@@ -88,9 +100,14 @@ impl Default for Params {
             em_iterations: 10,
             edge_min_rate: 0.2,
             edge_min_support: 1.5,
+            background_frames: 25,
+            detect_threshold: 25.0,
+            detect_min_area_px: 4,
+            stereo_row_tol_px: 2.0,
             track_gate: 11.34,
             track_confirm_hits: 3,
             track_coast_s: 5.0,
+            track_min_s: 2.0,
             track_accel_mps2: 1.0,
             track_noise_m: 0.05,
             tau: 0.5,
@@ -124,7 +141,7 @@ pub enum ParamError {
 }
 
 /// `(name, rule)` of every parameter, in declaration order.
-const NAMES: [&str; 26] = [
+const NAMES: [&str; 31] = [
     "resample_hz",
     "max_gap_s",
     "smooth",
@@ -143,9 +160,14 @@ const NAMES: [&str; 26] = [
     "em_iterations",
     "edge_min_rate",
     "edge_min_support",
+    "background_frames",
+    "detect_threshold",
+    "detect_min_area_px",
+    "stereo_row_tol_px",
     "track_gate",
     "track_confirm_hits",
     "track_coast_s",
+    "track_min_s",
     "track_accel_mps2",
     "track_noise_m",
     "tau",
@@ -222,9 +244,14 @@ impl Params {
             "em_iterations" => self.em_iterations = count()?,
             "edge_min_rate" => self.edge_min_rate = fraction()?,
             "edge_min_support" => self.edge_min_support = non_negative()?,
+            "background_frames" => self.background_frames = count()?.max(1),
+            "detect_threshold" => self.detect_threshold = positive()?,
+            "detect_min_area_px" => self.detect_min_area_px = count()?.max(1),
+            "stereo_row_tol_px" => self.stereo_row_tol_px = positive()?,
             "track_gate" => self.track_gate = positive()?,
             "track_confirm_hits" => self.track_confirm_hits = count()?.max(1),
             "track_coast_s" => self.track_coast_s = non_negative()?,
+            "track_min_s" => self.track_min_s = non_negative()?,
             "track_accel_mps2" => self.track_accel_mps2 = positive()?,
             "track_noise_m" => self.track_noise_m = positive()?,
             "tau" => self.tau = fraction()?,

@@ -181,7 +181,8 @@ pub fn assign(cost: &[Vec<Option<f64>>]) -> Vec<Option<usize>> {
 }
 
 /// Tracks unlabeled detections (sorted by time, as [`Detections`] guarantees) into labeled
-/// tracks named "1", "2", … in the order they were confirmed.
+/// tracks named "1", "2", … in the order they were confirmed; tracks spanning less than
+/// `track_min_s` are dropped.
 pub fn tracks_from_detections(detections: &Detections, params: &Params) -> Tracks {
     let r = params.track_noise_m.powi(2);
     let q = params.track_accel_mps2.powi(2);
@@ -298,11 +299,15 @@ pub fn tracks_from_detections(detections: &Detections, params: &Params) -> Track
             .filter_map(|f| f.confirmed.map(|id| (id, f.points))),
     );
     finished.sort_by_key(|(id, _)| *id);
+    // A track shorter than the minimum is a ghost of blobs merging and splitting, not a drone.
+    let span = |p: &[TrackPoint]| p.last().map_or(0.0, |l| l.t) - p.first().map_or(0.0, |f| f.t);
     Tracks {
         tracks: finished
             .into_iter()
-            .map(|(id, points)| Track {
-                id: id.to_string(),
+            .filter(|(_, points)| span(points) >= params.track_min_s)
+            .enumerate()
+            .map(|(k, (_, points))| Track {
+                id: (k + 1).to_string(),
                 points,
             })
             .collect(),
@@ -465,6 +470,39 @@ mod tests {
                 tr.id
             );
         }
+    }
+
+    #[test]
+    fn a_ghost_shorter_than_track_min_s_is_dropped_and_names_stay_dense() {
+        // A drone seen for 10 s; a ghost 3 m away for 1 s (10 frames), confirmed first.
+        let mut points = Vec::new();
+        for f in 0..100 {
+            let t = f as f64 * 0.1;
+            if (0..10).contains(&f) {
+                points.push(TrackPoint {
+                    t,
+                    x: 3.0,
+                    y: 3.0,
+                    z: 1.0,
+                });
+            }
+            points.push(TrackPoint {
+                t,
+                x: 0.05 * t,
+                y: 0.0,
+                z: 1.0,
+            });
+        }
+        let d = Detections { points };
+        let t = tracks_from_detections(&d, &Params::default());
+        assert_eq!(t.tracks.len(), 1);
+        assert_eq!(t.tracks[0].id, "1");
+        assert_eq!(t.tracks[0].points.len(), 100);
+        let keep_all = Params {
+            track_min_s: 0.0,
+            ..Params::default()
+        };
+        assert_eq!(tracks_from_detections(&d, &keep_all).tracks.len(), 2);
     }
 
     #[test]

@@ -12,8 +12,10 @@ pub mod config;
 pub mod flight;
 pub mod formation;
 pub mod graphs;
+pub mod render;
 pub mod rng;
 
 pub use config::{DelaySpec, InitiatorSpec, SimConfig, SimError, TopologyChange, TopologySpec};
 pub use flight::{Hop, SimRun, simulate};
 pub use graphs::{EdgeListError, parse_edge_list};
+pub use render::{FrameFormat, RenderConfig, RenderError, RenderSummary, render_clip};
