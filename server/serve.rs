@@ -38,8 +38,9 @@ pub struct ServeArgs {
     /// (unset: open).
     #[arg(long, env = "SWARMTOPO_READ_TOKEN", hide_env_values = true)]
     pub read_token: Option<String>,
-    /// Largest recording accepted, bytes.
-    #[arg(long, env = "SWARMTOPO_MAX_UPLOAD_BYTES", default_value_t = 256 << 20)]
+    /// Largest recording accepted, bytes (4 GiB: a stereo clip of 800×800 JPEG pairs at 15 fps
+    /// is about 150 MB a minute).
+    #[arg(long, env = "SWARMTOPO_MAX_UPLOAD_BYTES", default_value_t = 4 << 30)]
     pub max_upload_bytes: u64,
     /// Most jobs waiting in the queue; a submission past it is answered 429 with Retry-After.
     #[arg(long, env = "SWARMTOPO_MAX_QUEUED", default_value_t = 1000)]
