@@ -64,7 +64,13 @@ pub struct BackgroundDetector {
     width: u32,
     height: u32,
     background: Vec<f32>,
+    /// Per pixel: 0 background, [`FOREGROUND`], or [`VISITED`] (kept between frames to spare
+    /// the allocation).
+    mask: Vec<u8>,
 }
+
+const FOREGROUND: u8 = 1;
+const VISITED: u8 = 2;
 
 /// The per-pixel median of frames of one camera: the background, when drones move across it.
 /// `None` without frames or with frames of different sizes.
@@ -79,8 +85,8 @@ pub fn background_from_frames(frames: &[GrayImage]) -> Option<GrayImage> {
     for (i, p) in out.as_mut().iter_mut().enumerate() {
         values.clear();
         values.extend(frames.iter().map(|f| f.as_raw()[i]));
-        values.sort_unstable();
-        *p = values[values.len() / 2];
+        let mid = values.len() / 2;
+        *p = *values.select_nth_unstable(mid).1;
     }
     Some(out)
 }
@@ -93,6 +99,7 @@ impl BackgroundDetector {
             width: background.width(),
             height: background.height(),
             background: background.as_raw().iter().map(|&p| f32::from(p)).collect(),
+            mask: Vec::new(),
         }
     }
 }
@@ -106,28 +113,36 @@ impl Detector for BackgroundDetector {
         }
         let (w, h) = (self.width as usize, self.height as usize);
         let pixels = frame.as_raw();
-        let diff: Vec<f32> = pixels
-            .iter()
-            .zip(&self.background)
-            .map(|(&p, &b)| (f32::from(p) - b).abs())
-            .collect();
-        let fg: Vec<bool> = diff.iter().map(|&d| d >= self.settings.threshold).collect();
-        let mut label = vec![u32::MAX; w * h];
+        let threshold = self.settings.threshold;
+        let rate = self.settings.learning_rate;
+        // One pass: foreground pixels are listed, the background follows the scene everywhere
+        // else (never under what is detected).
+        self.mask.clear();
+        self.mask.resize(w * h, 0);
+        let mut seeds: Vec<usize> = Vec::new();
+        for (i, (&p, b)) in pixels.iter().zip(self.background.iter_mut()).enumerate() {
+            let d = f32::from(p) - *b;
+            if d.abs() >= threshold {
+                self.mask[i] = FOREGROUND;
+                seeds.push(i);
+            } else {
+                *b += rate * d;
+            }
+        }
         let mut found = Vec::new();
         let mut stack = Vec::new();
-        let saturation = 2.0 * f64::from(self.settings.threshold);
-        for start in 0..w * h {
-            if !fg[start] || label[start] != u32::MAX {
+        let saturation = 2.0 * f64::from(threshold);
+        for &start in &seeds {
+            if self.mask[start] != FOREGROUND {
                 continue;
             }
-            let id = found.len() as u32;
-            label[start] = id;
+            self.mask[start] = VISITED;
             stack.push(start);
             let (mut area, mut sw, mut su, mut sv, mut sd) = (0u32, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
             let mut bbox = [u32::MAX, u32::MAX, 0, 0];
             while let Some(i) = stack.pop() {
                 let (u, v) = (i % w, i / w);
-                let d = f64::from(diff[i]);
+                let d = f64::from((f32::from(pixels[i]) - self.background[i]).abs());
                 // The weight saturates: inside the drone every pixel counts once whatever
                 // the ground behind it, and edge pixels count by how much of them it covers.
                 let wgt = (d / saturation).min(1.0);
@@ -150,21 +165,14 @@ impl Detector for BackgroundDetector {
                             continue;
                         }
                         let n = nv as usize * w + nu as usize;
-                        if fg[n] && label[n] == u32::MAX {
-                            label[n] = id;
+                        if self.mask[n] == FOREGROUND {
+                            self.mask[n] = VISITED;
                             stack.push(n);
                         }
                     }
                 }
             }
             found.push((area, su / sw, sv / sw, bbox, sd / f64::from(area)));
-        }
-        // The background follows the scene, except under what was detected.
-        let rate = self.settings.learning_rate;
-        for (i, b) in self.background.iter_mut().enumerate() {
-            if !fg[i] {
-                *b += rate * (f32::from(pixels[i]) - *b);
-            }
         }
         found
             .into_iter()
