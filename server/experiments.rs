@@ -442,37 +442,19 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
     let jobs: Vec<(usize, u64)> = (0..rows.len())
         .flat_map(|r| (args.first_seed..args.first_seed + args.seeds).map(move |s| (r, s)))
         .collect();
-    let results: Mutex<Vec<Vec<Outcome>>> = Mutex::new(vec![Vec::new(); rows.len()]);
-    let next = Mutex::new(0usize);
-    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     let started = std::time::Instant::now();
-    std::thread::scope(|scope| {
-        for _ in 0..threads {
-            scope.spawn(|| {
-                loop {
-                    let i = {
-                        let mut n = next.lock().unwrap_or_else(|e| e.into_inner());
-                        let i = *n;
-                        *n += 1;
-                        i
-                    };
-                    let Some(&(r, seed)) = jobs.get(i) else { break };
-                    match run_one(&(rows[r].config)(seed), &params) {
-                        Ok(o) => results.lock().unwrap_or_else(|e| e.into_inner())[r].push(o),
-                        Err(e) => *failure.lock().unwrap_or_else(|e| e.into_inner()) = Some(e),
-                    }
-                }
-            });
-        }
-    });
-    if let Some(e) = failure.into_inner().unwrap_or_else(|e| e.into_inner()) {
-        return Err(e);
+    let outcomes = parallel(jobs.len(), threads, &|i| {
+        let (r, seed) = jobs[i];
+        run_one(&(rows[r].config)(seed), &params)
+    })?;
+    let mut results: Vec<Vec<Outcome>> = vec![Vec::new(); rows.len()];
+    for (&(r, _), o) in jobs.iter().zip(outcomes) {
+        results[r].push(o);
     }
-    let results = results.into_inner().unwrap_or_else(|e| e.into_inner());
     println!(
         "| experiment | paper | runs | verdict | edge F1 | turn P | turn R | turn acc | pattern share |"
     );
