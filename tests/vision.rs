@@ -11,17 +11,22 @@ use reqwest::StatusCode;
 use serde_json::{Value, json};
 use tempfile::TempDir;
 
+/// Runs the binary, asserts that it succeeded, and returns its stdout.
+fn swarmtopo(args: &[&str]) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8(o.stdout).unwrap()
+}
+
 /// Renders a clip with the binary and returns its path.
 fn render(dir: &Path, name: &str, args: &[&str]) -> PathBuf {
     let clip = dir.join(name);
     let mut argv = vec!["simulate", "--render", clip.to_str().unwrap()];
     argv.extend_from_slice(args);
-    let o = Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
-        .args(&argv)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let out = String::from_utf8_lossy(&o.stdout);
+    let out = swarmtopo(&argv);
     assert!(out.contains("stereo pairs"), "{out}");
     clip
 }
@@ -29,12 +34,7 @@ fn render(dir: &Path, name: &str, args: &[&str]) -> PathBuf {
 fn analyze(clip: &Path, extra: &[&str]) -> Value {
     let mut argv = vec!["analyze", clip.to_str().unwrap(), "--json"];
     argv.extend_from_slice(extra);
-    let o = Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
-        .args(&argv)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    serde_json::from_slice(&o.stdout).unwrap()
+    serde_json::from_str(&swarmtopo(&argv)).unwrap()
 }
 
 /// A short, small clip: 9 drones, 10 fps, 400×400 (the suite stays fast).

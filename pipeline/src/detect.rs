@@ -117,8 +117,10 @@ impl Detector for BackgroundDetector {
         let rate = self.settings.learning_rate;
         // One pass: foreground pixels are listed, the background follows the scene everywhere
         // else (never under what is detected).
-        self.mask.clear();
-        self.mask.resize(w * h, 0);
+        // The mask is all zeros between frames: only the foreground is reset at the end.
+        if self.mask.len() != w * h {
+            self.mask = vec![0; w * h];
+        }
         let mut seeds: Vec<usize> = Vec::new();
         for (i, (&p, b)) in pixels.iter().zip(self.background.iter_mut()).enumerate() {
             let d = f32::from(p) - *b;
@@ -173,6 +175,9 @@ impl Detector for BackgroundDetector {
                 }
             }
             found.push((area, su / sw, sv / sw, bbox, sd / f64::from(area)));
+        }
+        for &i in &seeds {
+            self.mask[i] = 0;
         }
         found
             .into_iter()
