@@ -11,6 +11,7 @@ use std::time::Instant;
 use swarmtopo::vision::{decode_only, tracks_from_clip};
 use swarmtopo_pipeline::Params;
 use swarmtopo_pipeline::clip::{ClipLimits, clip_from_archive};
+use swarmtopo_pipeline::vision::DetectorKind;
 use swarmtopo_sim::{FrameFormat, RenderConfig, SimConfig, render_clip, simulate};
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -55,9 +56,14 @@ fn main() {
             decode_only(&clip).expect("decodes");
             decode.push(pairs / t.elapsed().as_secs_f64());
             let t = Instant::now();
-            let (tracks, _) =
-                tracks_from_clip(&clip, &params, &mut |_| {}, &AtomicBool::new(false))
-                    .expect("front end");
+            let (tracks, _) = tracks_from_clip(
+                &clip,
+                &params,
+                &DetectorKind::Background,
+                &mut |_| {},
+                &AtomicBool::new(false),
+            )
+            .expect("front end");
             whole.push(pairs / t.elapsed().as_secs_f64());
             assert_eq!(tracks.tracks.len(), 9, "every drone tracked");
         }

@@ -12,6 +12,7 @@ use swarmtopo_pipeline::evaluate::{evaluate, identity_map, score_tracking};
 use swarmtopo_pipeline::smooth::{Boundary, Ccma, Kernel, ccma};
 use swarmtopo_pipeline::track::tracks_from_input;
 use swarmtopo_pipeline::tracks::{ParseLimits, TrackParseError, parse_tracks, tracks_to_csv};
+use swarmtopo_pipeline::vision::DetectorKind;
 use swarmtopo_pipeline::{Params, Report, TrackInput, Tracks, Truth, analyze};
 
 /// Settings of `swarmtopo analyze`.
@@ -33,6 +34,33 @@ pub struct AnalyzeArgs {
     /// Set an analysis parameter, e.g. --param tau=0.6 (repeatable; --param list shows them all).
     #[arg(long = "param", value_name = "NAME=VALUE")]
     pub params: Vec<String>,
+    /// Stereo clips: detect drones with this YOLO-style ONNX model instead of the classical
+    /// detector (needs a build with `--features onnx`).
+    #[arg(long, value_name = "MODEL.onnx")]
+    pub detector_model: Option<PathBuf>,
+}
+
+/// The detector a clip's front end runs: the classical one, or the ONNX model in `model`.
+///
+/// # Errors
+/// A model that cannot be loaded or checked, or a build without the `onnx` feature.
+pub fn detector_from(model: Option<&Path>) -> anyhow::Result<DetectorKind> {
+    let Some(path) = model else {
+        return Ok(DetectorKind::Background);
+    };
+    #[cfg(feature = "onnx")]
+    {
+        let model = swarmtopo_pipeline::onnx::OnnxModel::load(path)?;
+        Ok(DetectorKind::Model(std::sync::Arc::new(model)))
+    }
+    #[cfg(not(feature = "onnx"))]
+    {
+        anyhow::bail!(
+            "detector model {}: this swarmtopo was built without ONNX support; build it with \
+             `cargo build --release --features onnx`",
+            path.display()
+        )
+    }
 }
 
 /// Why a recording gave no report.
@@ -62,8 +90,13 @@ pub fn is_archive(bytes: &[u8]) -> bool {
 pub fn tracks_from_bytes(bytes: &[u8], params: &Params) -> Result<(Tracks, bool), InputError> {
     if is_archive(bytes) {
         let clip = clip_from_archive(bytes, ClipLimits::default())?;
-        let (tracks, _) =
-            crate::vision::tracks_from_clip(&clip, params, &mut |_| {}, &AtomicBool::new(false))?;
+        let (tracks, _) = crate::vision::tracks_from_clip(
+            &clip,
+            params,
+            &DetectorKind::Background,
+            &mut |_| {},
+            &AtomicBool::new(false),
+        )?;
         return Ok((tracks, true));
     }
     let input = parse_tracks(bytes, ParseLimits::default())?;
@@ -90,6 +123,7 @@ const FRONT_SHARE: f64 = 0.8;
 fn front(
     bytes: &[u8],
     params: &Params,
+    detector: &DetectorKind,
     progress: &mut dyn FnMut(&'static str, f64),
     cancel: &AtomicBool,
 ) -> Result<Front, InputError> {
@@ -120,12 +154,14 @@ fn front(
     let (tracks, stats) = crate::vision::tracks_from_clip(
         &clip,
         params,
+        detector,
         &mut |f| progress("detect", 0.02 + (FRONT_SHARE - 0.02) * f),
         cancel,
     )?;
     let note = format!(
-        "{} stereo pairs: {} detections left, {} right ({} left out as merged drones), {} triangulated; the tracker formed {} tracks",
+        "{} stereo pairs, {}: {} detections left, {} right ({} left out as merged drones), {} triangulated; the tracker formed {} tracks",
         stats.frames,
+        detector.describe(),
         stats.left,
         stats.right,
         stats.merged,
@@ -152,11 +188,12 @@ fn front(
 pub fn report_from_bytes(
     bytes: &[u8],
     params: &Params,
+    detector: &DetectorKind,
     truth: Option<&Truth>,
     progress: &mut dyn FnMut(&'static str, f64),
     cancel: &AtomicBool,
 ) -> Result<(Report, Tracks), InputError> {
-    let front = front(bytes, params, progress, cancel)?;
+    let front = front(bytes, params, detector, progress, cancel)?;
     if cancel.load(Ordering::Relaxed) {
         return Err(AnalysisError::Cancelled("resample").into());
     }
@@ -220,6 +257,7 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     let params = params_from(&args.params)?;
+    let detector = detector_from(args.detector_model.as_deref())?;
     let truth = match &args.truth {
         Some(path) => {
             let bytes =
@@ -234,6 +272,7 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     let result = report_from_bytes(
         &bytes,
         &params,
+        &detector,
         truth.as_ref(),
         &mut |stage, f| bar.show(stage, f),
         &AtomicBool::new(false),

@@ -301,6 +301,7 @@ fn run_camera(
     let (report, _) = crate::analyze::report_from_bytes(
         clip.get_ref(),
         params,
+        &swarmtopo_pipeline::vision::DetectorKind::Background,
         Some(&run.truth),
         &mut |_, _| {},
         &AtomicBool::new(false),

@@ -38,6 +38,10 @@ pub struct ServeArgs {
     /// (unset: open).
     #[arg(long, env = "SWARMTOPO_READ_TOKEN", hide_env_values = true)]
     pub read_token: Option<String>,
+    /// Stereo clips: detect drones with this YOLO-style ONNX model instead of the classical
+    /// detector (needs a build with `--features onnx`).
+    #[arg(long, env = "SWARMTOPO_DETECTOR_MODEL", value_name = "MODEL.onnx")]
+    pub detector_model: Option<PathBuf>,
     /// Largest recording accepted, bytes (4 GiB: a stereo clip of 800×800 JPEG pairs at 15 fps
     /// is about 150 MB a minute).
     #[arg(long, env = "SWARMTOPO_MAX_UPLOAD_BYTES", default_value_t = 4 << 30)]
@@ -122,12 +126,14 @@ pub async fn run(
     let (stop_tx, stop_rx) = watch::channel(false);
     let metrics = Arc::new(Metrics::default());
     let workers = args.workers();
+    let detector = crate::analyze::detector_from(args.detector_model.as_deref())?;
     let (pool, mut tasks) = worker::spawn(
         store.clone(),
         PoolSettings {
             workers,
             lease: Duration::from_secs_f64(args.lease_secs),
             shutdown_grace: Duration::from_secs_f64(args.shutdown_grace_secs),
+            detector,
         },
         metrics.clone(),
         stop_rx.clone(),

@@ -9,10 +9,10 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use image::GrayImage;
 use swarmtopo_pipeline::analysis::AnalysisError;
 use swarmtopo_pipeline::clip::{Clip, ClipError};
-use swarmtopo_pipeline::detect::{Detection, Detector as _};
+use swarmtopo_pipeline::detect::Detection;
 use swarmtopo_pipeline::track::tracks_from_detections;
 use swarmtopo_pipeline::vision::{
-    FrontStats, background_indices, detections, frame_points, match_settings, side_detector,
+    DetectorKind, FrontStats, detections, frame_points, match_settings,
 };
 use swarmtopo_pipeline::{Params, Tracks};
 
@@ -23,14 +23,16 @@ const AHEAD: usize = 16;
 
 type SideResult = Result<Vec<Detection>, ClipError>;
 
-/// The 3D tracks of a clip's drones, and what the front end saw. `progress(fraction)` is
-/// called as frames are matched; `cancel` is checked at every frame.
+/// The 3D tracks of a clip's drones found by `detector`, and what the front end saw.
+/// `progress(fraction)` is called as frames are matched; `cancel` is checked at every frame.
 ///
 /// # Errors
-/// An image that does not decode (naming the entry), or cancellation.
+/// An image that does not decode or a detector that fails on it (naming the entry), or
+/// cancellation.
 pub fn tracks_from_clip(
     clip: &Clip,
     params: &Params,
+    detector: &DetectorKind,
     progress: &mut dyn FnMut(f64),
     cancel: &AtomicBool,
 ) -> Result<(Tracks, FrontStats), InputError> {
@@ -43,7 +45,7 @@ pub fn tracks_from_clip(
         for right in [false, true] {
             let (tx, rx) = sync_channel(AHEAD);
             sides.push(rx);
-            s.spawn(move || side(clip, right, params, cancel, &tx));
+            s.spawn(move || side(clip, right, params, detector, cancel, &tx));
         }
         let mut stats = FrontStats::default();
         let mut points = Vec::new();
@@ -69,19 +71,20 @@ pub fn tracks_from_clip(
     Ok((tracks_from_detections(&detections(points), params), stats))
 }
 
-/// One camera: its background from frames spread over the clip, then every frame decoded and
-/// detected in order, sent to the matching.
+/// One camera: the frames its detector starts from (the background's), then every frame
+/// decoded and detected in order, sent to the matching.
 fn side(
     clip: &Clip,
     right: bool,
     params: &Params,
+    kind: &DetectorKind,
     cancel: &AtomicBool,
     tx: &SyncSender<SideResult>,
 ) {
     let stopped = || cancel.load(Ordering::Relaxed);
     let n = clip.frames.len();
     let mut kept: HashMap<usize, GrayImage> = HashMap::new();
-    for k in background_indices(n, params.background_frames) {
+    for k in kind.background_indices(n, params) {
         if stopped() {
             return;
         }
@@ -95,8 +98,8 @@ fn side(
             }
         }
     }
-    let frames: Vec<GrayImage> = kept.values().cloned().collect();
-    let Some(mut detector) = side_detector(&frames, params) else {
+    let frames: Vec<&GrayImage> = kept.values().collect();
+    let Some(mut detector) = kind.detector(&frames, params) else {
         let entry = clip
             .frames
             .first()
@@ -123,7 +126,11 @@ fn side(
                 }
             },
         };
-        if tx.send(Ok(detector.detect(&img))).is_err() {
+        let found = detector.detect(&img).map_err(|e| ClipError::Image {
+            entry: entry_of(frame, right),
+            detail: e.to_string(),
+        });
+        if tx.send(found).is_err() {
             return;
         }
     }

@@ -19,6 +19,7 @@ use tokio::task::JoinSet;
 use crate::analyze::{InputError, report_from_bytes};
 use crate::metrics::Metrics;
 use crate::store::{Beat, Claimed, Outcome, Store, new_id};
+use swarmtopo_pipeline::vision::DetectorKind;
 
 /// How an idle worker waits between looks at the queue when nothing wakes it.
 const IDLE_POLL: Duration = Duration::from_millis(500);
@@ -36,6 +37,8 @@ pub struct PoolSettings {
     pub lease: Duration,
     /// How long a running job may take to finish once shutdown starts.
     pub shutdown_grace: Duration,
+    /// The detector stereo clips are analysed with.
+    pub detector: DetectorKind,
 }
 
 /// What the pool shares with the API.
@@ -196,10 +199,12 @@ impl Worker {
         let (progress_tx, mut progress_rx) = watch::channel(("parse", 0.0f64));
         let mut work = tokio::task::spawn_blocking({
             let cancel = cancel.clone();
+            let detector = self.settings.detector.clone();
             move || {
                 let (report, tracks) = report_from_bytes(
                     &bytes,
                     &params,
+                    &detector,
                     truth.as_ref(),
                     &mut |stage, f| {
                         let _ = progress_tx.send((stage, f));

@@ -412,6 +412,24 @@ fn analyze_refuses_bad_input_naming_the_line_and_field() {
     assert!(!o.status.success());
     let o = swarmtopo(&["analyze", ok.to_str().unwrap(), "--param", "list"]);
     assert!(String::from_utf8_lossy(&o.stdout).contains("turn_min_deg = 60"));
+    // A detector model needs a build with the ONNX feature; one with it refuses a file that
+    // is no model, before reading the recording.
+    let junk = tmp.path().join("junk.onnx");
+    std::fs::write(&junk, "not a model").unwrap();
+    let o = swarmtopo(&[
+        "analyze",
+        ok.to_str().unwrap(),
+        "--detector-model",
+        junk.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    let why = if cfg!(feature = "onnx") {
+        "not an ONNX model"
+    } else {
+        "built without ONNX support"
+    };
+    assert!(err.contains("junk.onnx") && err.contains(why), "{err}");
 }
 
 /// `swarmtopo smooth TRACKS --w-ma 5 --w-cc 5 --mode MODE`: its output, and parsed.

@@ -1,11 +1,13 @@
 //! Detection of drones in the frames of a static camera: the classical detector behind the
 //! [`Detector`] trait. A background model (per-pixel median of the first frames, then a slow
-//! running average where nothing is detected), the absolute difference to it, a threshold,
-//! connected components, and for each component of plausible size a sub-pixel centroid
-//! weighted by the difference (saturating at twice the threshold, so that the ground behind a
-//! drone does not pull its centroid), and its bounding box.
+//! running average where nothing is detected, learnt every few frames), the absolute
+//! difference to it, a threshold, connected components, and for each component of plausible
+//! size a sub-pixel centroid weighted by the difference (saturating at twice the threshold, so
+//! that the ground behind a drone does not pull its centroid), and its bounding box.
 //!
 //! Pixels: u right, v down, the centre of pixel (i, j) at (i, j).
+
+use std::borrow::Borrow;
 
 use image::GrayImage;
 
@@ -27,8 +29,17 @@ pub struct Detection {
 /// Anything that finds drones in a frame of one camera.
 pub trait Detector {
     /// The drones in `frame`, the next frame of the camera this detector watches.
-    fn detect(&mut self, frame: &GrayImage) -> Vec<Detection>;
+    ///
+    /// # Errors
+    /// A detector that cannot look at the frame (a model that fails to run); the classical
+    /// detector never fails.
+    fn detect(&mut self, frame: &GrayImage) -> Result<Vec<Detection>, DetectError>;
 }
+
+/// A detector that failed on a frame.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("the detector failed: {0}")]
+pub struct DetectError(pub String);
 
 /// Settings of [`BackgroundDetector`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -64,29 +75,64 @@ pub struct BackgroundDetector {
     width: u32,
     height: u32,
     background: Vec<f32>,
-    /// Per pixel: 0 background, [`FOREGROUND`], or [`VISITED`] (kept between frames to spare
-    /// the allocation).
+    /// The background rounded to gray levels, which the foreground test compares with.
+    level: Vec<u8>,
+    /// Frames seen, to learn every [`LEARN_EVERY`]th.
+    seen: u64,
+    /// Per pixel: 0 background, [`FOREGROUND`], or [`VISITED`] (rewritten every frame, kept
+    /// between frames to spare the allocation).
     mask: Vec<u8>,
 }
 
 const FOREGROUND: u8 = 1;
 const VISITED: u8 = 2;
 
+/// The background learns from every this many frames, at the rate that many frames at the
+/// settings' rate would add up to. The background changes over a hundred frames, and a pass
+/// over whole-image floats costs more than the foreground test in bytes.
+const LEARN_EVERY: u64 = 8;
+
+/// Pixels the median works on at a time: a block of every frame stays in cache.
+const MEDIAN_BLOCK: usize = 4096;
+
 /// The per-pixel median of frames of one camera: the background, when drones move across it.
-/// `None` without frames or with frames of different sizes.
-pub fn background_from_frames(frames: &[GrayImage]) -> Option<GrayImage> {
-    let first = frames.first()?;
+/// With an even number of frames it is the upper of the two middle values. `None` without
+/// frames or with frames of different sizes.
+///
+/// The median of each pixel is built bit by bit, from the highest: it is the largest value `m`
+/// with at most `n / 2` frames darker than `m`. Eight counting passes over a block of pixels
+/// are plain byte arithmetic, which the compiler turns into vector instructions.
+pub fn background_from_frames<F: Borrow<GrayImage>>(frames: &[F]) -> Option<GrayImage> {
+    let first = frames.first()?.borrow();
     let (w, h) = first.dimensions();
-    if frames.iter().any(|f| f.dimensions() != (w, h)) {
+    if frames.iter().any(|f| f.borrow().dimensions() != (w, h)) {
         return None;
     }
+    let raws: Vec<&[u8]> = frames
+        .iter()
+        .map(|f| f.borrow().as_raw().as_slice())
+        .collect();
+    let mid = raws.len() / 2;
     let mut out = GrayImage::new(w, h);
-    let mut values = Vec::with_capacity(frames.len());
-    for (i, p) in out.as_mut().iter_mut().enumerate() {
-        values.clear();
-        values.extend(frames.iter().map(|f| f.as_raw()[i]));
-        let mid = values.len() / 2;
-        *p = *values.select_nth_unstable(mid).1;
+    let mut darker = vec![0u32; MEDIAN_BLOCK];
+    for (b, block) in out.as_mut().chunks_mut(MEDIAN_BLOCK).enumerate() {
+        let start = b * MEDIAN_BLOCK;
+        let darker = &mut darker[..block.len()];
+        for bit in (0..8).rev() {
+            let step = 1u8 << bit;
+            darker.fill(0);
+            for raw in &raws {
+                let values = &raw[start..start + block.len()];
+                for ((c, &m), &v) in darker.iter_mut().zip(block.iter()).zip(values) {
+                    *c += u32::from(v < (m | step));
+                }
+            }
+            for (m, &c) in block.iter_mut().zip(darker.iter()) {
+                if c as usize <= mid {
+                    *m |= step;
+                }
+            }
+        }
     }
     Some(out)
 }
@@ -99,38 +145,70 @@ impl BackgroundDetector {
             width: background.width(),
             height: background.height(),
             background: background.as_raw().iter().map(|&p| f32::from(p)).collect(),
+            level: background.as_raw().clone(),
+            seen: 0,
             mask: Vec::new(),
         }
     }
 }
 
+/// Mask bytes the listing of the foreground skips at a time when they are all background.
+const WORD: usize = 32;
+
+/// Adds the foreground of `mask`, which starts at pixel `start`, to `seeds`.
+fn list(mask: &[u8], start: usize, seeds: &mut Vec<usize>) {
+    let listed = mask.iter().enumerate().filter(|&(_, &m)| m == FOREGROUND);
+    seeds.extend(listed.map(|(j, _)| start + j));
+}
+
 impl Detector for BackgroundDetector {
-    fn detect(&mut self, frame: &GrayImage) -> Vec<Detection> {
+    fn detect(&mut self, frame: &GrayImage) -> Result<Vec<Detection>, DetectError> {
         if frame.dimensions() != (self.width, self.height) {
             // A new size means a new scene: start over from this frame.
             *self = BackgroundDetector::new(frame, self.settings);
-            return Vec::new();
+            return Ok(Vec::new());
         }
         let (w, h) = (self.width as usize, self.height as usize);
         let pixels = frame.as_raw();
         let threshold = self.settings.threshold;
-        let rate = self.settings.learning_rate;
-        // One pass: foreground pixels are listed, the background follows the scene everywhere
-        // else (never under what is detected).
-        // The mask is all zeros between frames: only the foreground is reset at the end.
+        // Whole gray levels: |p − b| ≥ t for integers is |p − b| ≥ ⌈t⌉.
+        let level_threshold = threshold.ceil().clamp(1.0, 255.0) as u8;
+        // First a pass in bytes with no branches, which the compiler vectorises: the foreground
+        // is marked. Then the marked pixels are listed, skipping empty stretches a few words at
+        // a time.
         if self.mask.len() != w * h {
             self.mask = vec![0; w * h];
         }
+        for ((&p, &b), m) in pixels.iter().zip(&self.level).zip(self.mask.iter_mut()) {
+            *m = u8::from(p.abs_diff(b) >= level_threshold) * FOREGROUND;
+        }
         let mut seeds: Vec<usize> = Vec::new();
-        for (i, (&p, b)) in pixels.iter().zip(self.background.iter_mut()).enumerate() {
-            let d = f32::from(p) - *b;
-            if d.abs() >= threshold {
-                self.mask[i] = FOREGROUND;
-                seeds.push(i);
-            } else {
-                *b += rate * d;
+        let (words, rest) = self.mask.as_chunks::<WORD>();
+        for (c, word) in words.iter().enumerate() {
+            let (lanes, _) = word.as_chunks::<16>();
+            if lanes.iter().any(|&lane| u128::from_ne_bytes(lane) != 0) {
+                list(word, c * WORD, &mut seeds);
             }
         }
+        list(rest, words.len() * WORD, &mut seeds);
+        if self.seen.is_multiple_of(LEARN_EVERY) {
+            // The background follows the scene everywhere but under what is detected.
+            let rate = 1.0 - (1.0 - self.settings.learning_rate).powi(LEARN_EVERY as i32);
+            for ((&p, b), &m) in pixels
+                .iter()
+                .zip(self.background.iter_mut())
+                .zip(&self.mask)
+            {
+                let learn = f32::from(u8::from(m == 0));
+                *b += learn * rate * (f32::from(p) - *b);
+            }
+            // Rounded by adding a half and truncating (the background stays within 0..=255):
+            // `round` is a library call that stops the loop from vectorising.
+            for (l, &b) in self.level.iter_mut().zip(&self.background) {
+                *l = (b + 0.5) as i32 as u8;
+            }
+        }
+        self.seen += 1;
         let mut found = Vec::new();
         let mut stack = Vec::new();
         let saturation = 2.0 * f64::from(threshold);
@@ -176,10 +254,7 @@ impl Detector for BackgroundDetector {
             }
             found.push((area, su / sw, sv / sw, bbox, sd / f64::from(area)));
         }
-        for &i in &seeds {
-            self.mask[i] = 0;
-        }
-        found
+        Ok(found
             .into_iter()
             .filter(|(area, ..)| (self.settings.min_area..=self.settings.max_area).contains(area))
             .map(|(area, u, v, bbox, contrast)| Detection {
@@ -189,7 +264,7 @@ impl Detector for BackgroundDetector {
                 bbox,
                 contrast,
             })
-            .collect()
+            .collect())
     }
 }
 
@@ -259,7 +334,7 @@ mod tests {
             draw_disk(&mut frame, u, v, r, 240.0);
         }
         let mut det = BackgroundDetector::new(&bg, BackgroundSettings::default());
-        let mut found = det.detect(&frame);
+        let mut found = det.detect(&frame).unwrap();
         assert_eq!(found.len(), drones.len(), "{found:?}");
         found.sort_by(|a, b| a.u.total_cmp(&b.u));
         let mut want = drones.to_vec();
@@ -296,16 +371,45 @@ mod tests {
             .unwrap();
         assert!(worst <= 3, "median off by {worst}");
         let mut det = BackgroundDetector::new(&median, BackgroundSettings::default());
-        assert!(det.detect(&noisy(&bg, 99)).is_empty());
+        assert!(det.detect(&noisy(&bg, 99)).unwrap().is_empty());
         // A drone in the next frame is found; small specks of noise are not.
         let mut next = noisy(&bg, 100);
         draw_disk(&mut next, 70.0, 20.0, 3.0, 15.0);
         next.put_pixel(5, 5, image::Luma([255]));
-        let found = det.detect(&next);
+        let found = det.detect(&next).unwrap();
         assert_eq!(found.len(), 1, "{found:?}");
         assert!((found[0].u - 70.0).abs() < 0.3 && (found[0].v - 20.0).abs() < 0.3);
-        assert_eq!(background_from_frames(&[]), None);
+        assert_eq!(background_from_frames::<GrayImage>(&[]), None);
         assert_eq!(background_from_frames(&[bg.clone(), scene(10, 10)]), None);
+    }
+
+    #[test]
+    fn the_bitwise_median_is_the_sorted_middle_value() {
+        // 70×70 pixels: more than one block, the last one partial.
+        let mut s = 12345u32;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            s
+        };
+        for n in 1..=8 {
+            let frames: Vec<GrayImage> = (0..n)
+                .map(|_| {
+                    GrayImage::from_fn(70, 70, |_, _| {
+                        // Extremes included: 0 and 255 test the first and last bit.
+                        let v = next() % 260;
+                        image::Luma([v.min(255) as u8])
+                    })
+                })
+                .collect();
+            let median = background_from_frames(&frames).unwrap();
+            for i in 0..70 * 70 {
+                let mut values: Vec<u8> = frames.iter().map(|f| f.as_raw()[i]).collect();
+                values.sort_unstable();
+                assert_eq!(median.as_raw()[i], values[n / 2], "pixel {i} of {n} frames");
+            }
+        }
     }
 
     #[test]
@@ -316,9 +420,9 @@ mod tests {
         draw_disk(&mut frame, 50.0, 40.0, 5.0, 10.0);
         for _ in 0..200 {
             // The background does not learn under a detection, so a hovering drone stays.
-            assert_eq!(det.detect(&frame).len(), 1);
+            assert_eq!(det.detect(&frame).unwrap().len(), 1);
         }
-        assert!(det.detect(&scene(50, 40)).is_empty());
-        assert!(det.detect(&scene(50, 40)).is_empty());
+        assert!(det.detect(&scene(50, 40)).unwrap().is_empty());
+        assert!(det.detect(&scene(50, 40)).unwrap().is_empty());
     }
 }

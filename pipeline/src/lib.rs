@@ -32,6 +32,8 @@ pub mod episodes;
 pub mod evaluate;
 pub mod graph;
 pub mod metrics;
+#[cfg(feature = "onnx")]
+pub mod onnx;
 pub mod params;
 pub mod report;
 pub mod resample;
@@ -44,6 +46,7 @@ pub mod tracks;
 pub mod truth;
 pub mod turns;
 pub mod vision;
+pub mod yolo;
 
 pub use analysis::{AnalysisError, Stage, analyze};
 pub use params::Params;

@@ -7,7 +7,7 @@
 use image::GrayImage;
 
 use crate::Params;
-use crate::detect::{BackgroundDetector, BackgroundSettings, Detection};
+use crate::detect::{BackgroundDetector, BackgroundSettings, Detection, Detector};
 use crate::stereo::{MatchSettings, Rig, match_stereo};
 use crate::tracks::{Detections, TrackPoint};
 
@@ -69,9 +69,63 @@ pub fn detector_settings(params: &Params) -> BackgroundSettings {
 }
 
 /// One camera's detector, from the frames that make its background.
-pub fn side_detector(background: &[GrayImage], params: &Params) -> Option<BackgroundDetector> {
+pub fn side_detector<F: std::borrow::Borrow<GrayImage>>(
+    background: &[F],
+    params: &Params,
+) -> Option<BackgroundDetector> {
     let bg = crate::detect::background_from_frames(background)?;
     Some(BackgroundDetector::new(&bg, detector_settings(params)))
+}
+
+/// The detector the front end runs on each camera.
+#[derive(Debug, Clone, Default)]
+pub enum DetectorKind {
+    /// The classical detector, on a background from frames spread over the clip.
+    #[default]
+    Background,
+    /// A YOLO-style ONNX model (cargo feature `onnx`).
+    #[cfg(feature = "onnx")]
+    Model(std::sync::Arc<crate::onnx::OnnxModel>),
+}
+
+impl DetectorKind {
+    /// The frames (of `frames` in the clip) to hand to [`DetectorKind::detector`] first: the
+    /// background's, for the classical detector; none for a model.
+    pub fn background_indices(&self, frames: usize, params: &Params) -> Vec<usize> {
+        match self {
+            DetectorKind::Background => background_indices(frames, params.background_frames),
+            #[cfg(feature = "onnx")]
+            DetectorKind::Model(_) => Vec::new(),
+        }
+    }
+
+    /// One camera's detector, from the frames [`DetectorKind::background_indices`] named.
+    /// `None` when those frames differ in size.
+    pub fn detector<F: std::borrow::Borrow<GrayImage>>(
+        &self,
+        background: &[F],
+        params: &Params,
+    ) -> Option<Box<dyn Detector + Send>> {
+        match self {
+            DetectorKind::Background => {
+                side_detector(background, params).map(|d| Box::new(d) as Box<dyn Detector + Send>)
+            }
+            #[cfg(feature = "onnx")]
+            DetectorKind::Model(model) => Some(Box::new(crate::onnx::OnnxDetector::new(
+                model.clone(),
+                crate::yolo::YoloSettings::default(),
+            ))),
+        }
+    }
+
+    /// The detector in words, for the report's notes.
+    pub fn describe(&self) -> String {
+        match self {
+            DetectorKind::Background => "the classical detector".to_string(),
+            #[cfg(feature = "onnx")]
+            DetectorKind::Model(model) => format!("the model {}", model.path()),
+        }
+    }
 }
 
 /// The matching settings of `params`.

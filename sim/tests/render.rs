@@ -85,8 +85,8 @@ fn the_detector_finds_every_drone_and_the_pair_triangulates_onto_the_truth() {
         let mut worst_px: f64 = 0.0;
         let mut worst_m: f64 = 0.0;
         for (k, frame) in clip.frames.iter().enumerate() {
-            let left = det[0].detect(&frame.decode_gray(false).unwrap());
-            let right = det[1].detect(&frame.decode_gray(true).unwrap());
+            let left = det[0].detect(&frame.decode_gray(false).unwrap()).unwrap();
+            let right = det[1].detect(&frame.decode_gray(true).unwrap()).unwrap();
             assert_eq!(left.len(), 9, "frame {k}: {left:?}");
             assert_eq!(right.len(), 9, "frame {k}");
             // Each drone is found where the rig projects it.
