@@ -124,7 +124,7 @@ impl OnnxModel {
     fn infer(&self, frame: &GrayImage) -> Result<(Vec<f32>, Letterbox), DetectError> {
         let letterbox = Letterbox::fit(frame.dimensions(), (self.width, self.height));
         let mut input = GrayImage::from_pixel(self.width, self.height, image::Luma([PAD_GRAY]));
-        if letterbox.scaled == frame.dimensions() && letterbox.pad_x == 0.0 {
+        if frame.dimensions() == (self.width, self.height) {
             input = frame.clone();
         } else {
             let scaled = image::imageops::resize(

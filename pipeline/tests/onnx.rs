@@ -214,6 +214,24 @@ fn a_grid_model_finds_bright_squares_through_the_letterbox() {
     // An empty frame: nothing.
     let empty = GrayImage::from_pixel(128, 96, image::Luma([25]));
     assert!(detector.detect(&empty).unwrap().is_empty());
+    // A frame of the input's size goes in as it is; a smaller one only padded (16 rows above).
+    for ((w, h), (u0, v0), want) in [
+        ((64, 64), (16, 24), (19.5, 27.5)),
+        ((64, 32), (8, 0), (11.5, 3.5)),
+    ] {
+        let mut frame = GrayImage::from_pixel(w, h, image::Luma([25]));
+        for v in v0..v0 + 8 {
+            for u in u0..u0 + 8 {
+                frame.put_pixel(u, v, image::Luma([230]));
+            }
+        }
+        let found = detector.detect(&frame).unwrap();
+        assert_eq!(found.len(), 1, "{w}×{h}: {found:?}");
+        assert!(
+            (found[0].u - want.0).abs() < 1e-3 && (found[0].v - want.1).abs() < 1e-3,
+            "{w}×{h}: {found:?}"
+        );
+    }
 }
 
 #[test]
