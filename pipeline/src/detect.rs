@@ -1,9 +1,10 @@
 //! Detection of drones in the frames of a static camera: the classical detector behind the
-//! [`Detector`] trait. A background model (per-pixel median of the first frames, then a slow
-//! running average where nothing is detected, learnt every few frames), the absolute
-//! difference to it, a threshold, connected components, and for each component of plausible
-//! size a sub-pixel centroid weighted by the difference (saturating at twice the threshold, so
-//! that the ground behind a drone does not pull its centroid), and its bounding box.
+//! [`Detector`] trait. A background model (per-pixel median of frames spread over the clip,
+//! then a slow running average where nothing is detected, learnt every few frames), the
+//! absolute difference to it, a threshold, connected components, and for each component of
+//! plausible size a sub-pixel centroid weighted by the difference (saturating at twice the
+//! threshold, so that the ground behind a drone does not pull its centroid), and its bounding
+//! box.
 //!
 //! Pixels: u right, v down, the centre of pixel (i, j) at (i, j).
 

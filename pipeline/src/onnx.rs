@@ -7,6 +7,7 @@
 //! (scaled keeping its aspect, padded with gray 114, as YOLO models are trained). The output
 //! is read as [`crate::yolo`] describes.
 
+use std::borrow::Cow;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -123,10 +124,12 @@ impl OnnxModel {
     /// The model's raw output on `frame`, and how `frame` was fitted into its input.
     fn infer(&self, frame: &GrayImage) -> Result<(Vec<f32>, Letterbox), DetectError> {
         let letterbox = Letterbox::fit(frame.dimensions(), (self.width, self.height));
-        let mut input = GrayImage::from_pixel(self.width, self.height, image::Luma([PAD_GRAY]));
-        if frame.dimensions() == (self.width, self.height) {
-            input = frame.clone();
+        // A frame of the input's size goes in as it is; any other is scaled and padded.
+        let input = if frame.dimensions() == (self.width, self.height) {
+            Cow::Borrowed(frame)
         } else {
+            let mut canvas =
+                GrayImage::from_pixel(self.width, self.height, image::Luma([PAD_GRAY]));
             let scaled = image::imageops::resize(
                 frame,
                 letterbox.scaled.0,
@@ -134,24 +137,24 @@ impl OnnxModel {
                 image::imageops::FilterType::Triangle,
             );
             image::imageops::replace(
-                &mut input,
+                &mut canvas,
                 &scaled,
                 i64::from(letterbox.pad_x as u32),
                 i64::from(letterbox.pad_y as u32),
             );
+            Cow::Owned(canvas)
+        };
+        let plane = input.as_raw().len();
+        let mut data: Vec<f32> = Vec::with_capacity(plane * self.channels);
+        data.extend(input.as_raw().iter().map(|&p| f32::from(p) / 255.0));
+        for _ in 1..self.channels {
+            data.extend_from_within(..plane);
         }
-        let plane: Vec<f32> = input
-            .as_raw()
-            .iter()
-            .map(|&p| f32::from(p) / 255.0)
-            .collect();
-        let mut data = Vec::with_capacity(plane.len() * self.channels);
-        for _ in 0..self.channels {
-            data.extend_from_slice(&plane);
-        }
-        let shape = [1, self.channels, self.height as usize, self.width as usize];
+        let shape = (1, self.channels, self.height as usize, self.width as usize);
         let fail = |e: TractError| DetectError(format!("model {}: {e}", self.path));
-        let tensor = Tensor::from_shape(&shape, &data).map_err(fail)?;
+        let tensor: Tensor = tract_ndarray::Array4::from_shape_vec(shape, data)
+            .map_err(|e| fail(e.into()))?
+            .into();
         let outputs = self.plan.run(tvec![tensor.into()]).map_err(fail)?;
         let output = outputs
             .first()
@@ -189,7 +192,6 @@ impl Detector for OnnxDetector {
             &output,
             self.model.layout,
             &letterbox,
-            frame.dimensions(),
             &self.settings,
         ))
     }

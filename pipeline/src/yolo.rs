@@ -248,12 +248,12 @@ pub fn to_detection(c: &Candidate, size: (u32, u32)) -> Option<Detection> {
     })
 }
 
-/// The drones in one model output: candidates, suppression, back to frame pixels.
+/// The drones in one model output: candidates, suppression, back to the letterboxed frame's
+/// pixels.
 pub fn detections(
     output: &[f32],
     layout: Layout,
     letterbox: &Letterbox,
-    frame: (u32, u32),
     settings: &YoloSettings,
 ) -> Vec<Detection> {
     nms(
@@ -261,7 +261,7 @@ pub fn detections(
         settings.iou,
     )
     .iter()
-    .filter_map(|c| to_detection(&letterbox.to_frame(c), frame))
+    .filter_map(|c| to_detection(&letterbox.to_frame(c), letterbox.frame))
     .collect()
 }
 
@@ -414,7 +414,7 @@ mod tests {
             boxes: 2,
             attributes: 6,
         };
-        let found = detections(&rows, l, &lb, (800, 600), &YoloSettings::default());
+        let found = detections(&rows, l, &lb, &YoloSettings::default());
         assert_eq!(found.len(), 1);
         assert!((found[0].u - 399.5).abs() < 1e-3);
     }
