@@ -159,11 +159,12 @@ fn front(
         cancel,
     )?;
     let note = format!(
-        "{} stereo pairs, {}: {} detections left, {} right ({} left out as merged drones), {} triangulated; the tracker formed {} tracks",
+        "{} stereo pairs, {}: {} detections left, {} right ({} split as two touching drones, {} left out as three or more), {} triangulated; the tracker formed {} tracks",
         stats.frames,
         detector.describe(),
         stats.left,
         stats.right,
+        stats.split,
         stats.merged,
         stats.matched,
         tracks.tracks.len()

@@ -25,6 +25,10 @@ pub struct Detection {
     pub bbox: [u32; 4],
     /// Mean absolute difference to the background over the component, gray levels.
     pub contrast: f64,
+    /// Spread of the component about its centroid (weighted as the centroid is): the
+    /// covariance [uu, uv, vv] of its pixel positions, px². A drone seen from above is about
+    /// as wide every way; two drones whose images touch are longer one way.
+    pub spread: [f64; 3],
 }
 
 /// Anything that finds drones in a frame of one camera.
@@ -219,7 +223,9 @@ impl Detector for BackgroundDetector {
             }
             self.mask[start] = VISITED;
             stack.push(start);
-            let (mut area, mut sw, mut su, mut sv, mut sd) = (0u32, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+            let (mut area, mut sw, mut sd) = (0u32, 0.0f64, 0.0f64);
+            // Weighted sums of u, v, u², uv, v².
+            let mut sums = [0.0f64; 5];
             let mut bbox = [u32::MAX, u32::MAX, 0, 0];
             while let Some(i) = stack.pop() {
                 let (u, v) = (i % w, i / w);
@@ -229,8 +235,10 @@ impl Detector for BackgroundDetector {
                 let wgt = (d / saturation).min(1.0);
                 area += 1;
                 sw += wgt;
-                su += wgt * u as f64;
-                sv += wgt * v as f64;
+                let (uf, vf) = (u as f64, v as f64);
+                for (s, x) in sums.iter_mut().zip([uf, vf, uf * uf, uf * vf, vf * vf]) {
+                    *s += wgt * x;
+                }
                 sd += d;
                 bbox = [
                     bbox[0].min(u as u32),
@@ -253,17 +261,25 @@ impl Detector for BackgroundDetector {
                     }
                 }
             }
-            found.push((area, su / sw, sv / sw, bbox, sd / f64::from(area)));
+            let [mu, mv, muu, muv, mvv] = sums.map(|x| x / sw);
+            // Moments about the centroid; clamped, as rounding can leave a tiny negative.
+            let spread = [
+                (muu - mu * mu).max(0.0),
+                muv - mu * mv,
+                (mvv - mv * mv).max(0.0),
+            ];
+            found.push((area, mu, mv, bbox, sd / f64::from(area), spread));
         }
         Ok(found
             .into_iter()
             .filter(|(area, ..)| (self.settings.min_area..=self.settings.max_area).contains(area))
-            .map(|(area, u, v, bbox, contrast)| Detection {
+            .map(|(area, u, v, bbox, contrast, spread)| Detection {
                 u,
                 v,
                 area,
                 bbox,
                 contrast,
+                spread,
             })
             .collect())
     }
@@ -410,6 +426,47 @@ mod tests {
                 values.sort_unstable();
                 assert_eq!(median.as_raw()[i], values[n / 2], "pixel {i} of {n} frames");
             }
+        }
+    }
+
+    #[test]
+    fn two_drones_whose_images_touch_are_split_near_their_centres() {
+        let bg = scene(200, 120);
+        let mut frame = noisy(&bg, 3);
+        let singles = [(20.0, 20.0), (60.3, 90.6), (170.0, 30.2), (120.0, 100.0)];
+        for &(u, v) in &singles {
+            draw_disk(&mut frame, u, v, 5.0, 240.0);
+        }
+        // Two drones overlapping, 7 px apart along a diagonal (radius 5: they overlap much).
+        let pair = [(95.0, 40.0), (100.0, 45.0)];
+        for &(u, v) in &pair {
+            draw_disk(&mut frame, u, v, 5.0, 240.0);
+        }
+        let mut det = BackgroundDetector::new(&bg, BackgroundSettings::default());
+        let found = det.detect(&frame).unwrap();
+        assert_eq!(found.len(), singles.len() + 1, "{found:?}");
+        // One drone is about as wide every way.
+        for d in found.iter().filter(|d| d.u < 80.0 || d.u > 110.0) {
+            let [uu, uv, vv] = d.spread;
+            assert!(
+                (uu - vv).abs() < 0.1 * (uu + vv) && uv.abs() < 0.1 * (uu + vv),
+                "{d:?}"
+            );
+        }
+        let out = crate::vision::separate_merged(&found);
+        assert_eq!((out.split, out.left_out), (1, 0));
+        assert_eq!(out.detections.len(), singles.len() + 2);
+        for &(u, v) in singles.iter().chain(&pair) {
+            let nearest = out
+                .detections
+                .iter()
+                .map(|d| (d.u - u).hypot(d.v - v))
+                .fold(f64::INFINITY, f64::min);
+            // The pair's centres come out a little too far apart (the overlap counts once).
+            assert!(
+                nearest < 1.5,
+                "({u}, {v}): nearest detection {nearest:.2} px away"
+            );
         }
     }
 

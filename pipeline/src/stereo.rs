@@ -428,6 +428,7 @@ mod tests {
             area,
             bbox: [0, 0, 0, 0],
             contrast: 50.0,
+            spread: [4.0, 0.0, 4.0],
         }
     }
 

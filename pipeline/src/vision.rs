@@ -22,34 +22,116 @@ pub struct FrontStats {
     pub right: usize,
     /// Left–right pairs triangulated.
     pub matched: usize,
-    /// Detections left out as merged images of several drones (both cameras).
+    /// Blobs split as two drones whose images touch (both cameras).
+    pub split: usize,
+    /// Blobs left out as merged images of three or more drones (both cameras).
     pub merged: usize,
 }
 
-/// A blob larger than this many times the median blob of its image is several drones whose
-/// images touch: its centroid is no drone's position, so it is left out and their tracks coast
-/// through the few frames until the images part (one drone's image varies far less in area
-/// between drones at the swarm's depth).
+/// A blob larger than this many times the median blob of its image is more than one drone:
+/// drones at the swarm's depth look alike (their areas vary by about ±15 %), and the union of
+/// two touching drones is up to twice one.
 pub const MERGED_AREA_RATIO: f64 = 1.6;
+
+/// A blob at least this many times the median area and long one way is two drones whose
+/// images overlap. One drone seen from above rarely covers over 1.2 times the median, and its
+/// spread differs between its long and short axes by under 20 % of the typical spread in
+/// 800×800 images (under 40 % in 400×400, where a pixel counts more); two overlapping drones
+/// cover more and differ by far more.
+pub const PAIR_AREA_RATIO: f64 = 1.25;
+
+/// The elongation (see [`PAIR_AREA_RATIO`]) from which a large blob is two drones: the
+/// difference of the spread's two axes over the median blob's mean spread.
+pub const PAIR_ELONGATION: f64 = 0.25;
+
+/// A blob larger than this many times the median is three or more drones, whose centres its
+/// shape does not tell: it is left out and their tracks coast until the images part.
+pub const GROUP_AREA_RATIO: f64 = 2.4;
 
 /// Fewest blobs in an image for its median to say what one drone looks like.
 const MERGED_MIN_BLOBS: usize = 3;
 
-/// The detections without merged blobs (see [`MERGED_AREA_RATIO`]), and how many were left out.
-pub fn without_merged(detections: &[Detection]) -> (Vec<Detection>, usize) {
+/// The mean and the difference of the two axes of a blob's spread (its covariance's
+/// eigenvalues), px², and the direction of the long axis.
+fn axes(d: &Detection) -> (f64, f64, (f64, f64)) {
+    let [uu, uv, vv] = d.spread;
+    let mean = (uu + vv) / 2.0;
+    let half = (((uu - vv) / 2.0).powi(2) + uv * uv).sqrt();
+    let angle = 0.5 * (2.0 * uv).atan2(uu - vv);
+    (mean, 2.0 * half, (angle.cos(), angle.sin()))
+}
+
+/// The share of `√(long − short)` that is the true half-separation of two equal drones whose
+/// union is `ratio` times one: the overlap is counted once, which widens the union along its
+/// axis. Fitted to two discs (exact at `ratio` 2, where they only touch; 0.70 at 1.3).
+fn overlap_correction(ratio: f64) -> f64 {
+    1.0 - 0.47 * (2.0 - ratio).clamp(0.0, 1.0).powf(1.3)
+}
+
+/// What [`separate_merged`] did to an image's blobs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Separated {
+    /// The drones to match: single blobs as they are, pairs split in two.
+    pub detections: Vec<Detection>,
+    /// Blobs split into two drones.
+    pub split: usize,
+    /// Blobs left out as three or more drones.
+    pub left_out: usize,
+}
+
+/// The drones in one image's blobs, telling apart blobs that are several drones whose images
+/// touch (their centroid is no drone's position): by area against the image's median blob,
+/// and by shape. A pair — a blob over [`MERGED_AREA_RATIO`] times the median area, or over
+/// [`PAIR_AREA_RATIO`] and elongated past [`PAIR_ELONGATION`] — is split along its long axis:
+/// two equal drones `h` either side of the centroid add `h²` to the spread along it, so the
+/// two centres lie about `√(long − short)` from the centroid, less where they overlap much
+/// (the overlap counts once: see [`overlap_correction`]). A blob over [`GROUP_AREA_RATIO`] is
+/// left out.
+pub fn separate_merged(detections: &[Detection]) -> Separated {
     if detections.len() < MERGED_MIN_BLOBS {
-        return (detections.to_vec(), 0);
+        return Separated {
+            detections: detections.to_vec(),
+            split: 0,
+            left_out: 0,
+        };
     }
-    let mut areas: Vec<u32> = detections.iter().map(|d| d.area).collect();
-    areas.sort_unstable();
-    let limit = MERGED_AREA_RATIO * f64::from(areas[areas.len() / 2]);
-    let kept: Vec<Detection> = detections
-        .iter()
-        .filter(|d| f64::from(d.area) <= limit)
-        .cloned()
-        .collect();
-    let dropped = detections.len() - kept.len();
-    (kept, dropped)
+    let median = |mut x: Vec<f64>| {
+        x.sort_unstable_by(f64::total_cmp);
+        x[x.len() / 2]
+    };
+    let area = median(detections.iter().map(|d| f64::from(d.area)).collect());
+    let spread = median(detections.iter().map(|d| axes(d).0).collect());
+    let mut out = Separated {
+        detections: Vec::with_capacity(detections.len() + 2),
+        split: 0,
+        left_out: 0,
+    };
+    for d in detections {
+        let ratio = f64::from(d.area) / area;
+        let (mean, elongation, (cu, cv)) = axes(d);
+        let pair = ratio > MERGED_AREA_RATIO
+            || (ratio > PAIR_AREA_RATIO && elongation > PAIR_ELONGATION * spread);
+        if ratio > GROUP_AREA_RATIO {
+            out.left_out += 1;
+        } else if pair {
+            out.split += 1;
+            let h = elongation.sqrt() * overlap_correction(ratio);
+            // Each drone keeps the short axis's spread, both ways.
+            let short = mean - elongation / 2.0;
+            for sign in [-1.0, 1.0] {
+                out.detections.push(Detection {
+                    u: d.u + sign * h * cu,
+                    v: d.v + sign * h * cv,
+                    area: d.area.div_ceil(2),
+                    spread: [short, 0.0, short],
+                    ..d.clone()
+                });
+            }
+        } else {
+            out.detections.push(d.clone());
+        }
+    }
+    out
 }
 
 /// The indices of the frames (of `frames` in all) whose median is the background: up to
@@ -136,8 +218,8 @@ pub fn match_settings(params: &Params) -> MatchSettings {
     }
 }
 
-/// The world points of one stereo frame at time `t` (merged blobs left out), and adds its
-/// counts to `stats`.
+/// The world points of one stereo frame at time `t` (blobs of several drones split or left
+/// out, see [`separate_merged`]), and adds its counts to `stats`.
 pub fn frame_points(
     rig: &Rig,
     t: f64,
@@ -149,10 +231,10 @@ pub fn frame_points(
     stats.frames += 1;
     stats.left += left.len();
     stats.right += right.len();
-    let (left, merged_left) = without_merged(left);
-    let (right, merged_right) = without_merged(right);
-    stats.merged += merged_left + merged_right;
-    let matches = match_stereo(rig, &left, &right, settings);
+    let (left, right) = (separate_merged(left), separate_merged(right));
+    stats.split += left.split + right.split;
+    stats.merged += left.left_out + right.left_out;
+    let matches = match_stereo(rig, &left.detections, &right.detections, settings);
     stats.matched += matches.len();
     matches
         .into_iter()
@@ -176,24 +258,60 @@ pub fn detections(mut points: Vec<TrackPoint>) -> Detections {
 mod tests {
     use super::*;
 
-    fn blob(area: u32) -> Detection {
+    fn blob(area: u32, spread: [f64; 3]) -> Detection {
         Detection {
-            u: 0.0,
-            v: 0.0,
+            u: 100.0,
+            v: 50.0,
             area,
             bbox: [0, 0, 0, 0],
             contrast: 60.0,
+            spread,
         }
     }
 
     #[test]
-    fn merged_blobs_are_left_out() {
-        let dets: Vec<Detection> = [40, 44, 38, 81, 42, 50].map(blob).to_vec();
-        let (kept, dropped) = without_merged(&dets);
-        assert_eq!(dropped, 1);
-        assert!(kept.iter().all(|d| d.area != 81));
-        // Too few blobs to tell what one drone looks like: all kept.
-        assert_eq!(without_merged(&[blob(40), blob(90)]).1, 0);
+    fn pairs_are_split_along_their_long_axis_and_groups_left_out() {
+        let round = [10.0, 0.0, 10.0];
+        let mut dets: Vec<Detection> = [40, 44, 38, 42, 45].map(|a| blob(a, round)).to_vec();
+        // A pair that only touches (twice the median area), lying along u, 3 px either side
+        // of its centroid: the spread along u is one drone's 10 plus 3².
+        dets.push(blob(90, [19.0, 0.0, 10.0]));
+        // A smaller blob, elongated along the diagonal u = v: two drones overlapping much.
+        dets.push(blob(60, [14.0, 4.0, 14.0]));
+        // As large, but round: one drone seen larger (not split).
+        dets.push(blob(60, [11.0, 0.0, 11.0]));
+        // Three drones or more.
+        dets.push(blob(130, [30.0, 0.0, 12.0]));
+        let out = separate_merged(&dets);
+        assert_eq!((out.split, out.left_out), (2, 1));
+        assert_eq!(out.detections.len(), 5 + 2 * 2 + 1);
+        let mut along_u: Vec<f64> = out
+            .detections
+            .iter()
+            .filter(|d| d.area == 45 && d.v == 50.0 && d.u != 100.0)
+            .map(|d| d.u)
+            .collect();
+        along_u.sort_by(f64::total_cmp);
+        assert_eq!(along_u.len(), 2, "the 90 px pair in halves");
+        assert!((along_u[0] - 97.0).abs() < 1e-9 && (along_u[1] - 103.0).abs() < 1e-9);
+        // The diagonal pair: long axis 18, short 10, so √8 either side along (1, 1)/√2, less
+        // for the overlap of a union 1.33 times one drone.
+        let diagonal: Vec<&Detection> = out.detections.iter().filter(|d| d.area == 30).collect();
+        assert_eq!(diagonal.len(), 2);
+        let correction = overlap_correction(60.0 / 45.0);
+        assert!((0.6..0.8).contains(&correction), "{correction}");
+        let h = 8f64.sqrt() / 2f64.sqrt() * correction;
+        for d in diagonal {
+            assert!(
+                ((d.u - 100.0).abs() - h).abs() < 1e-9 && (d.u - 100.0 - (d.v - 50.0)).abs() < 1e-9
+            );
+            assert_eq!(d.spread, [10.0, 0.0, 10.0]);
+        }
+        // The round blob as it was.
+        assert_eq!(out.detections.iter().filter(|d| d.area == 60).count(), 1);
+        // Too few blobs to tell what one drone looks like: all kept as they are.
+        let few = [blob(40, round), blob(90, [30.0, 0.0, 10.0])];
+        assert_eq!(separate_merged(&few).detections, few.to_vec());
     }
 
     #[test]

@@ -245,6 +245,12 @@ pub fn to_detection(c: &Candidate, size: (u32, u32)) -> Option<Detection> {
         area: ((c.w * c.h).round() as u32).max(1),
         bbox: [x0 as u32, y0 as u32, last(x1, size.0), last(y1, size.1)],
         contrast: f64::from(c.score),
+        // The spread of a uniform box.
+        spread: [
+            f64::from(c.w).powi(2) / 12.0,
+            0.0,
+            f64::from(c.h).powi(2) / 12.0,
+        ],
     })
 }
 
