@@ -67,8 +67,9 @@ fn rendered_clips_of_the_papers_topologies_give_the_right_verdict() {
         let real = |k: &str| tracking[k].as_f64().unwrap();
         assert!(real("rmse_m") < 0.05, "{topology}: {tracking}");
         assert!(real("mota") > 0.98, "{topology}: {tracking}");
-        // Drones of the simulator may fly closer than their own size: their images merge, and
-        // they may swap identities when they part (0-2 switches in these flights).
+        // Drones of the simulator may fly closer than their own size: their images merge (the
+        // front end splits a blob of two), and at a pass within a few centimetres they may
+        // swap identities (0-4 switches in these flights, short swaps and swaps back).
         assert!(real("idf1") > 0.98, "{topology}: {tracking}");
         assert!(real("id_switches") <= 4.0, "{topology}: {tracking}");
         // The tracks the analysis used, as CSV t,id,x,y,z.

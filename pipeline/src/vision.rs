@@ -71,7 +71,8 @@ fn overlap_correction(ratio: f64) -> f64 {
 /// What [`separate_merged`] did to an image's blobs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Separated {
-    /// The drones to match: single blobs as they are, pairs split in two.
+    /// The drones to match: single blobs as they are, pairs split in two (each half with half
+    /// the area, the short axis's spread, and the pair's box and contrast).
     pub detections: Vec<Detection>,
     /// Blobs split into two drones.
     pub split: usize,
