@@ -268,20 +268,18 @@ impl Detector for BackgroundDetector {
                 muv - mu * mv,
                 (mvv - mv * mv).max(0.0),
             ];
-            found.push((area, mu, mv, bbox, sd / f64::from(area), spread));
+            if (self.settings.min_area..=self.settings.max_area).contains(&area) {
+                found.push(Detection {
+                    u: mu,
+                    v: mv,
+                    area,
+                    bbox,
+                    contrast: sd / f64::from(area),
+                    spread,
+                });
+            }
         }
-        Ok(found
-            .into_iter()
-            .filter(|(area, ..)| (self.settings.min_area..=self.settings.max_area).contains(area))
-            .map(|(area, u, v, bbox, contrast, spread)| Detection {
-                u,
-                v,
-                area,
-                bbox,
-                contrast,
-                spread,
-            })
-            .collect())
+        Ok(found)
     }
 }
 

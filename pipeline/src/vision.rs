@@ -100,16 +100,16 @@ pub fn separate_merged(detections: &[Detection]) -> Separated {
         x.sort_unstable_by(f64::total_cmp);
         x[x.len() / 2]
     };
+    let shapes: Vec<(f64, f64, (f64, f64))> = detections.iter().map(axes).collect();
     let area = median(detections.iter().map(|d| f64::from(d.area)).collect());
-    let spread = median(detections.iter().map(|d| axes(d).0).collect());
+    let spread = median(shapes.iter().map(|s| s.0).collect());
     let mut out = Separated {
         detections: Vec::with_capacity(detections.len() + 2),
         split: 0,
         left_out: 0,
     };
-    for d in detections {
+    for (d, &(mean, elongation, (cu, cv))) in detections.iter().zip(&shapes) {
         let ratio = f64::from(d.area) / area;
-        let (mean, elongation, (cu, cv)) = axes(d);
         let pair = ratio > MERGED_AREA_RATIO
             || (ratio > PAIR_AREA_RATIO && elongation > PAIR_ELONGATION * spread);
         if ratio > GROUP_AREA_RATIO {
