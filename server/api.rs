@@ -55,6 +55,8 @@ pub struct ApiSettings {
     pub write_token: Option<String>,
     /// Token for queries (the write token is accepted too).
     pub read_token: Option<String>,
+    /// Memory budget of one analysis, bytes (LiveAnalyze windows).
+    pub memory_budget_bytes: u64,
 }
 
 /// What every handler sees.

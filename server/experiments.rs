@@ -11,7 +11,7 @@ use std::sync::atomic::AtomicBool;
 
 use clap::Args;
 use swarmtopo_pipeline::evaluate::evaluate;
-use swarmtopo_pipeline::{Params, TrackInput, analyze};
+use swarmtopo_pipeline::{Params, Topology, TrackInput, analyze};
 use swarmtopo_sim::{DelaySpec, InitiatorSpec, SimConfig, TopologyChange, TopologySpec, simulate};
 
 /// Settings of `swarmtopo experiments`.
@@ -201,6 +201,101 @@ fn rows(duration: f64) -> Vec<Row> {
             ..base(s)
         }),
     });
+    // One leader starting every manoeuvre (the paper's set-up): links that never carry a first
+    // arrival must be inferred from what the cascade predicts.
+    for (name, topology, initiator) in [
+        (
+            "fixed leader: ring, 9 drones",
+            TopologySpec::Ring,
+            InitiatorSpec::Central,
+        ),
+        (
+            "fixed leader: ring, 9 drones, led from drone 1",
+            TopologySpec::Ring,
+            InitiatorSpec::Fixed("1".into()),
+        ),
+        (
+            "fixed leader: mesh, 9 drones, led from drone 1",
+            TopologySpec::Mesh,
+            InitiatorSpec::Fixed("1".into()),
+        ),
+        (
+            "fixed leader: tree, 9 drones, led from its root",
+            TopologySpec::Tree,
+            InitiatorSpec::Auto,
+        ),
+        (
+            "fixed leader: star with arms, led from its hub",
+            TopologySpec::StarArms,
+            InitiatorSpec::Auto,
+        ),
+    ] {
+        rows.push(Row {
+            name,
+            paper: "-",
+            target: true,
+            config: Box::new(move |s| SimConfig {
+                topology: topology.clone(),
+                initiator: initiator.clone(),
+                ..base(s)
+            }),
+        });
+    }
+    rows.push(Row {
+        name: "not identifiable: mesh led from its hub, which reaches every drone (reads as star)",
+        paper: "-",
+        target: false,
+        config: Box::new(move |s| SimConfig {
+            topology: TopologySpec::Mesh,
+            initiator: InitiatorSpec::Central,
+            ..base(s)
+        }),
+    });
+    for (name, from, to) in [
+        (
+            "fixed leader: ring -> mesh at half time",
+            TopologySpec::Ring,
+            TopologySpec::Mesh,
+        ),
+        (
+            "fixed leader: star -> ring at half time",
+            TopologySpec::Star,
+            TopologySpec::Ring,
+        ),
+    ] {
+        rows.push(Row {
+            name,
+            paper: "-",
+            target: true,
+            config: Box::new(move |s| SimConfig {
+                topology: from.clone(),
+                initiator: InitiatorSpec::Fixed("1".into()),
+                duration_s: duration * 4.0 / 3.0,
+                change: Some(TopologyChange {
+                    at_s: duration * 2.0 / 3.0,
+                    to: to.clone(),
+                }),
+                ..base(s)
+            }),
+        });
+    }
+    rows.push(Row {
+        name: "hard: 12 drones, 0.3 s/hop ±30 %, 5 cm, 30 % hidden, mixed",
+        paper: "-",
+        target: true,
+        config: Box::new(move |s| SimConfig {
+            topology: mixed(s, 12),
+            drones: 12,
+            delay: DelaySpec {
+                mean_s: 0.3,
+                jitter_s: 0.09,
+            },
+            noise_m: 0.05,
+            occlusion: 0.3,
+            initiator: InitiatorSpec::Random,
+            ..base(s)
+        }),
+    });
     rows.push(Row {
         name: "noise 5 cm, mixed",
         paper: "-",
@@ -215,9 +310,14 @@ fn rows(duration: f64) -> Vec<Row> {
 }
 
 /// The scores of one run.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 struct Outcome {
     verdict: f64,
+    /// Whole-flight truth and verdict (for the confusion matrix), and the confidence.
+    truth: Option<Topology>,
+    found: Topology,
+    confidence: f64,
+    precision: f64,
     f1: f64,
     turn_p: f64,
     turn_r: f64,
@@ -238,6 +338,10 @@ fn run_one(cfg: &SimConfig, params: &Params) -> anyhow::Result<Outcome> {
     };
     Ok(Outcome {
         verdict,
+        truth: ev.segments.is_none().then_some(ev.truth_topology),
+        found: report.verdict.topology,
+        confidence: report.verdict.confidence,
+        precision: ev.edges.precision,
         f1: ev.edges.f1,
         turn_p: ev.turns.precision,
         turn_r: ev.turns.recall,
@@ -457,20 +561,21 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
         results[r].push(o);
     }
     println!(
-        "| experiment | paper | runs | verdict | edge F1 | turn P | turn R | turn acc | pattern share |"
+        "| experiment | paper | runs | verdict | edge P | edge F1 | turn P | turn R | turn acc | pattern share |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     let mean = |v: &[Outcome], f: fn(&Outcome) -> f64| {
         v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
     };
     let mut all: Vec<Outcome> = Vec::new();
     for (row, outs) in rows.iter().zip(&results) {
         println!(
-            "| {} | {} | {} | {:.0} % | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} % |",
+            "| {} | {} | {} | {:.0} % | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} % |",
             row.name,
             row.paper,
             outs.len(),
             100.0 * mean(outs, |o| o.verdict),
+            mean(outs, |o| o.precision),
             mean(outs, |o| o.f1),
             mean(outs, |o| o.turn_p),
             mean(outs, |o| o.turn_r),
@@ -498,5 +603,76 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
         started.elapsed().as_secs_f64(),
         threads
     );
+    let every: Vec<&Outcome> = results.iter().flatten().collect();
+    println!();
+    print!("{}", confusion_table(&every));
+    println!();
+    print!("{}", calibration_table(&every));
     Ok(())
+}
+
+const LABELS: [Topology; 6] = Topology::ALL;
+
+/// Truth × verdict over every run without a change of topology.
+fn confusion_table(runs: &[&Outcome]) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::from("| truth \\ verdict |");
+    for l in LABELS {
+        let _ = write!(out, " {l} |");
+    }
+    out.push_str("\n|---|");
+    out.push_str(&"---|".repeat(LABELS.len()));
+    out.push('\n');
+    for truth in &LABELS[..5] {
+        let mine: Vec<&&Outcome> = runs.iter().filter(|o| o.truth == Some(*truth)).collect();
+        if mine.is_empty() {
+            continue;
+        }
+        let _ = write!(out, "| {truth} |");
+        for found in LABELS {
+            let _ = write!(
+                out,
+                " {} |",
+                mine.iter().filter(|o| o.found == found).count()
+            );
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// Share of right verdicts per confidence bin, against the bin's mean confidence, and the
+/// expected calibration error (the bins' gaps weighed by their runs).
+fn calibration_table(runs: &[&Outcome]) -> String {
+    use std::fmt::Write as _;
+    let judged: Vec<&&Outcome> = runs.iter().filter(|o| o.truth.is_some()).collect();
+    let mut out =
+        String::from("| confidence | runs | mean confidence | right |\n|---|---|---|---|\n");
+    let mut ece = 0.0;
+    for b in 0..5 {
+        let (lo, hi) = (0.2 * b as f64, 0.2 * (b + 1) as f64);
+        let bin: Vec<&&&Outcome> = judged
+            .iter()
+            .filter(|o| o.confidence >= lo && (o.confidence < hi || (b == 4 && o.confidence <= hi)))
+            .collect();
+        if bin.is_empty() {
+            continue;
+        }
+        let conf = bin.iter().map(|o| o.confidence).sum::<f64>() / bin.len() as f64;
+        let right = bin.iter().map(|o| o.verdict).sum::<f64>() / bin.len() as f64;
+        ece += (conf - right).abs() * bin.len() as f64;
+        let _ = writeln!(
+            out,
+            "| {lo:.1}–{hi:.1} | {} | {conf:.2} | {:.0} % |",
+            bin.len(),
+            100.0 * right
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\nexpected calibration error over {} runs: {:.3}",
+        judged.len(),
+        ece / judged.len().max(1) as f64
+    );
+    out
 }

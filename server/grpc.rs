@@ -28,6 +28,7 @@ use crate::model::{Job, JobState};
 use crate::store::ANY_JOB;
 use crate::upload::{Format, keep_upload, save_stream};
 use crate::worker::{params_from_json, stopped};
+use swarmtopo_pipeline::analysis::AnalysisError;
 
 /// The generated protobuf and gRPC code.
 #[allow(missing_docs, clippy::all, clippy::pedantic)]
@@ -577,9 +578,10 @@ impl SwarmTopology for Grpc {
         })?;
         let stream = request.into_inner();
         let (tx, rx) = mpsc::channel(16);
+        let budget = self.app.settings.memory_budget_bytes;
         tokio::spawn(async move {
             let _permit = permit;
-            if let Err(status) = live_session(stream, &tx).await {
+            if let Err(status) = live_session(stream, &tx, budget).await {
                 let _ = tx.send(Err(status)).await;
             }
         });
@@ -672,12 +674,14 @@ impl LiveWindow {
         self.since_update = 0;
         let params = self.params.clone();
         let report = tokio::task::spawn_blocking(move || {
-            analyze(&tracks, &params, &mut |_, _| {}, &AtomicBool::new(false)).ok()
+            analyze(&tracks, &params, &mut |_, _| {}, &AtomicBool::new(false))
         })
         .await
         .map_err(|e| ApiError::Internal(format!("live analysis: {e}")))?;
-        let Some(report) = report else {
-            return Ok(None);
+        let report = match report {
+            Ok(r) => r,
+            Err(AnalysisError::OverBudget(m)) => return Err(Status::resource_exhausted(m)),
+            Err(_) => return Ok(None),
         };
         let value = serde_json::to_value(&report)
             .map_err(|e| ApiError::Internal(format!("live report: {e}")))?;
@@ -712,6 +716,7 @@ impl LiveWindow {
 async fn live_session(
     mut stream: Streaming<pb::TrackChunk>,
     tx: &mpsc::Sender<Result<pb::LiveUpdate, Status>>,
+    memory_budget_bytes: u64,
 ) -> Result<(), Status> {
     let mut window: Option<LiveWindow> = None;
     let mut names: Vec<String> = Vec::new();
@@ -723,7 +728,10 @@ async fn live_session(
                 w
             }
             None => {
-                let params = params_from_json(&params_value(&chunk.params)).map_err(invalid)?;
+                let params = swarmtopo_pipeline::Params {
+                    memory_budget_bytes,
+                    ..params_from_json(&params_value(&chunk.params)).map_err(invalid)?
+                };
                 let window_s = if chunk.window_s == 0.0 {
                     LIVE_WINDOW_S
                 } else {

@@ -60,6 +60,11 @@ pub struct ServeArgs {
     /// next stage boundary and put back in the queue.
     #[arg(long, env = "SWARMTOPO_SHUTDOWN_GRACE_SECS", default_value_t = 30.0)]
     pub shutdown_grace_secs: f64,
+    /// Most memory one analysis (a job or a LiveAnalyze window) may plan to hold, MiB: a job
+    /// whose estimate is over it fails at once with an error naming the parameter and the
+    /// limit, instead of exhausting the machine.
+    #[arg(long, env = "SWARMTOPO_ANALYSIS_MEMORY_MIB", default_value_t = 4096)]
+    pub analysis_memory_mib: u64,
     /// Most LiveAnalyze streams at once; more are refused with RESOURCE_EXHAUSTED.
     #[arg(long, env = "SWARMTOPO_MAX_LIVE_STREAMS", default_value_t = 8)]
     pub max_live_streams: usize,
@@ -83,6 +88,10 @@ impl ServeArgs {
             self.shutdown_grace_secs.is_finite() && self.shutdown_grace_secs >= 0.0,
             "--shutdown-grace-secs must be 0 or more, got {}",
             self.shutdown_grace_secs
+        );
+        anyhow::ensure!(
+            self.analysis_memory_mib >= 1,
+            "--analysis-memory-mib must be at least 1"
         );
         anyhow::ensure!(self.max_queued >= 1, "--max-queued must be at least 1");
         anyhow::ensure!(self.max_attempts >= 1, "--max-attempts must be at least 1");
@@ -134,6 +143,7 @@ pub async fn run(
             lease: Duration::from_secs_f64(args.lease_secs),
             shutdown_grace: Duration::from_secs_f64(args.shutdown_grace_secs),
             detector,
+            memory_budget_bytes: args.analysis_memory_mib << 20,
         },
         metrics.clone(),
         stop_rx.clone(),
@@ -147,6 +157,7 @@ pub async fn run(
             workers,
             write_token: args.write_token.clone(),
             read_token: args.read_token.clone(),
+            memory_budget_bytes: args.analysis_memory_mib << 20,
         },
         pool.wake,
         metrics,

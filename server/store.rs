@@ -686,7 +686,9 @@ impl Store {
         Ok(Deleted::Done)
     }
 
-    /// Claims the oldest queued job for `owner` with a lease of `lease`.
+    /// Claims the oldest queued job for `owner` with a lease of `lease`. A quarantined job (one
+    /// that crashed before) is claimed only when no job is running, and while it runs nothing
+    /// else is claimed.
     ///
     /// # Errors
     /// The database failed, or the row is damaged.
@@ -696,7 +698,11 @@ impl Store {
             "UPDATE jobs SET state = 'running', attempts = attempts + 1, lease_owner = ?1,
                  lease_expires_ms = ?2, started_at = COALESCE(started_at, ?3), stage = NULL,
                  progress = 0
-             WHERE seq = (SELECT seq FROM jobs WHERE state = 'queued' ORDER BY seq LIMIT 1)
+             WHERE seq = (SELECT seq FROM jobs q WHERE q.state = 'queued'
+                              AND (q.crashes = 0
+                                   OR NOT EXISTS (SELECT 1 FROM jobs r WHERE r.state = 'running'))
+                          ORDER BY q.seq LIMIT 1)
+               AND NOT EXISTS (SELECT 1 FROM jobs r WHERE r.state = 'running' AND r.crashes > 0)
              RETURNING id, recording_id, params, truth, attempts",
         )
         .bind(owner)
@@ -837,8 +843,9 @@ impl Store {
         Ok(true)
     }
 
-    /// Puts running jobs whose lease ran out back in the queue, or fails them once they used
-    /// every attempt (cancels them when a cancel was asked). Returns how many it touched.
+    /// Puts running jobs whose lease ran out back in the queue, quarantined (see
+    /// [`Store::claim`]), or fails them when they had crashed before or used every attempt
+    /// (cancels them when a cancel was asked). Returns how many it touched.
     ///
     /// # Errors
     /// The database failed.
@@ -846,13 +853,19 @@ impl Store {
         let now = now_ms();
         let done = sqlx::query(
             "UPDATE jobs SET
+                 crashes = crashes + 1,
                  state = CASE WHEN cancel_requested = 1 THEN 'cancelled'
-                              WHEN attempts >= max_attempts THEN 'failed' ELSE 'queued' END,
+                              WHEN crashes >= 1 OR attempts >= max_attempts THEN 'failed'
+                              ELSE 'queued' END,
                  error = CASE WHEN cancel_requested = 1 THEN 'cancelled by a client'
+                              WHEN crashes >= 1
+                              THEN 'the worker running it stopped responding twice, the second \
+                                    time with the job running alone: not tried again'
                               WHEN attempts >= max_attempts
                               THEN 'the worker running it stopped responding, ' || attempts || ' time(s)'
                               ELSE error END,
-                 finished_at = CASE WHEN cancel_requested = 1 OR attempts >= max_attempts
+                 finished_at = CASE WHEN cancel_requested = 1 OR crashes >= 1
+                                         OR attempts >= max_attempts
                                     THEN ?2 ELSE finished_at END,
                  lease_owner = NULL, lease_expires_ms = NULL, stage = NULL, progress = 0
              WHERE state = 'running' AND lease_expires_ms < ?1",

@@ -39,6 +39,8 @@ pub struct PoolSettings {
     pub shutdown_grace: Duration,
     /// The detector stereo clips are analysed with.
     pub detector: DetectorKind,
+    /// Memory budget of one analysis, bytes ([`Params::memory_budget_bytes`]).
+    pub memory_budget_bytes: u64,
 }
 
 /// What the pool shares with the API.
@@ -187,7 +189,10 @@ impl Worker {
             Err(e) => return Finished::Failed(format!("the recording's bytes are gone: {e}")),
         };
         let params = match params_from_json(&job.params) {
-            Ok(p) => p,
+            Ok(p) => Params {
+                memory_budget_bytes: self.settings.memory_budget_bytes,
+                ..p
+            },
             Err(e) => return Finished::Failed(e),
         };
         let truth = match job.truth.as_deref().map(|t| Truth::from_json(t.as_bytes())) {

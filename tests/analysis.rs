@@ -325,6 +325,46 @@ fn degenerate_input_gives_unknown_or_a_clear_error() {
 }
 
 #[test]
+fn an_analysis_over_its_budget_is_refused_before_it_starts() {
+    let run = simulate(&flight(TopologySpec::Star, 6, 41)).unwrap();
+    let t = tracks(&run);
+    let go = |params: &Params| analyze(t, params, &mut |_, _| {}, &AtomicBool::new(false));
+    // 6 drones × 200 s at 1 kHz: 1.2 million samples, over a 64 MiB budget.
+    let mut p = Params::default();
+    p.set("resample_hz", "1000").unwrap();
+    p.memory_budget_bytes = 64 << 20;
+    match go(&p) {
+        Err(AnalysisError::OverBudget(m)) => assert!(m.contains("resample_hz"), "{m}"),
+        other => panic!("{other:?}"),
+    }
+    // The widest smoothing at a fine grid: over the compute budget, the windows named.
+    let mut p = Params::default();
+    p.apply(["resample_hz=1000", "smooth_ma_s=10", "smooth_cc_s=10"])
+        .unwrap();
+    p.work_budget_ops = 1_000_000_000;
+    match go(&p) {
+        Err(AnalysisError::OverBudget(m)) => assert!(m.contains("smooth_ma_s"), "{m}"),
+        other => panic!("{other:?}"),
+    }
+    // Windows wider than a short track average the whole track instead of allocating kernels
+    // of their own width: the analysis runs.
+    let short = Tracks {
+        tracks: t
+            .tracks
+            .iter()
+            .map(|tr| Track {
+                id: tr.id.clone(),
+                points: tr.points.iter().take(30).copied().collect(),
+            })
+            .collect(),
+    };
+    let mut p = Params::default();
+    p.apply(["smooth_ma_s=10", "smooth_cc_s=10"]).unwrap();
+    let r = analyze(&short, &p, &mut |_, _| {}, &AtomicBool::new(false)).unwrap();
+    assert_eq!(r.input.drones, 6);
+}
+
+#[test]
 fn progress_is_reported_and_cancel_stops_between_stages() {
     let run = simulate(&flight(TopologySpec::Line, 6, 40)).unwrap();
     let mut seen: Vec<&'static str> = Vec::new();

@@ -8,9 +8,10 @@
 use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use crate::cascade::{Cascades, ring_closure};
 use crate::classify::{Verdict, classify};
 use crate::episodes::{Episode, episodes_from_turns};
-use crate::graph::{CommGraph, Positions, graph_from_episodes};
+use crate::graph::{CARRIED, CommGraph, GraphEdge, Positions, graph_from_episodes};
 use crate::metrics::metrics_from_graph;
 use crate::params::Params;
 use crate::report::{GraphReport, InputSummary, Pattern, Report, SCHEMA, SegmentReport};
@@ -76,6 +77,86 @@ pub enum AnalysisError {
     /// The cancellation flag was raised.
     #[error("cancelled before stage {0}")]
     Cancelled(&'static str),
+    /// The analysis would need more memory or arithmetic than its budget allows; the message
+    /// names the parameter that drives the cost and the limit.
+    #[error("{0}")]
+    OverBudget(String),
+}
+
+/// What an analysis of some tracks with some parameters will hold and do, estimated from the
+/// tracks' extent before any stage runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cost {
+    /// Samples on the resampling grid, all drones together.
+    pub samples: f64,
+    /// Bytes the stages hold at their peak.
+    pub bytes: f64,
+    /// Multiply-adds of the smoothing and the turn detector.
+    pub operations: f64,
+}
+
+/// Bytes the stages hold per grid sample: the resampled and smoothed positions, the padded copy
+/// and the moving average of CCMA, its curvature, binormal and ratio, and the turn detector's
+/// headings (with room to spare).
+const BYTES_PER_SAMPLE: f64 = 256.0;
+
+/// Estimates the cost of [`analyze`] on `tracks` with `params`.
+pub fn cost_of(tracks: &Tracks, params: &Params) -> Cost {
+    let hz = params.resample_hz;
+    let samples: f64 = tracks
+        .tracks
+        .iter()
+        .map(|t| match (t.points.first(), t.points.last()) {
+            (Some(a), Some(b)) => (b.t - a.t).max(0.0) * hz + 1.0,
+            _ => 0.0,
+        })
+        .sum();
+    let smoothing = if params.smooth {
+        2.0 * (params.smooth_ma_s + params.smooth_cc_s) * hz + 2.0
+    } else {
+        0.0
+    };
+    let turn_window = params.turn_window_s * hz;
+    Cost {
+        samples,
+        bytes: samples * BYTES_PER_SAMPLE,
+        operations: samples * (smoothing + turn_window + 16.0),
+    }
+}
+
+/// Refuses an analysis whose [`cost_of`] is over the budgets in `params`, naming what drives it.
+///
+/// # Errors
+/// [`AnalysisError::OverBudget`] with a message that names the parameters and the limit.
+pub fn check_budget(tracks: &Tracks, params: &Params) -> Result<Cost, AnalysisError> {
+    let cost = cost_of(tracks, params);
+    let gib = |b: f64| b / (1u64 << 30) as f64;
+    if cost.bytes > params.memory_budget_bytes as f64 {
+        return Err(AnalysisError::OverBudget(format!(
+            "resample_hz = {} puts {:.3e} samples on the grid ({:.1} GiB), over the memory budget \
+             of {:.1} GiB per analysis: lower resample_hz or raise the budget \
+             (--analysis-memory-mib)",
+            params.resample_hz,
+            cost.samples,
+            gib(cost.bytes),
+            gib(params.memory_budget_bytes as f64)
+        )));
+    }
+    if cost.operations > params.work_budget_ops as f64 {
+        return Err(AnalysisError::OverBudget(format!(
+            "smooth_ma_s = {}, smooth_cc_s = {} and turn_window_s = {} at resample_hz = {} cost \
+             {:.2e} operations over {:.3e} samples, over the budget of {:.2e} per analysis: \
+             lower them",
+            params.smooth_ma_s,
+            params.smooth_cc_s,
+            params.turn_window_s,
+            params.resample_hz,
+            cost.operations,
+            cost.samples,
+            params.work_budget_ops as f64
+        )));
+    }
+    Ok(cost)
 }
 
 /// Analyses labeled tracks. `progress(stage, fraction)` is called as each stage starts, with
@@ -83,7 +164,7 @@ pub enum AnalysisError {
 ///
 /// # Errors
 /// [`AnalysisError::NoDrones`] for empty tracks; [`AnalysisError::Cancelled`] when `cancel`
-/// was raised.
+/// was raised; [`AnalysisError::OverBudget`] when [`check_budget`] refuses the work.
 pub fn analyze(
     tracks: &Tracks,
     params: &Params,
@@ -93,6 +174,7 @@ pub fn analyze(
     if tracks.tracks.is_empty() {
         return Err(AnalysisError::NoDrones);
     }
+    check_budget(tracks, params)?;
     let mut step = |stage: Stage| -> Result<(), AnalysisError> {
         if cancel.load(Ordering::Relaxed) {
             return Err(AnalysisError::Cancelled(stage.name()));
@@ -141,7 +223,10 @@ pub fn analyze(
     let metrics = metrics_from_graph(&graph.nodes, &undirected);
     let (pattern, roles) = pattern_and_roles(&episodes, &graph);
     step(Stage::Segments)?;
-    let notes = notes_on(&episodes, &turns, &graph, params);
+    let mut notes = notes_on(&episodes, &turns, &graph, params);
+    if verdict.topology == Topology::Unknown {
+        notes.push(why_unknown(&turns, &episodes, &graph, &verdict, params));
+    }
     let segments = segments(
         &episodes, &graph, &verdict, &drones, &positions, params, t0, t1,
     );
@@ -194,6 +279,7 @@ fn with_correlation(mut graph: CommGraph, tracks: &[Resampled]) -> CommGraph {
     let mut followers: Vec<&str> = leads.iter().map(|l| l.follower.as_str()).collect();
     followers.sort_unstable();
     followers.dedup();
+    let mut added = 0;
     for f in followers {
         let Some(l) = leads
             .iter()
@@ -207,14 +293,24 @@ fn with_correlation(mut graph: CommGraph, tracks: &[Resampled]) -> CommGraph {
                 || (e.source == l.follower && e.target == l.leader)
         });
         if !known {
+            added += 1;
             graph.edges.push(crate::graph::GraphEdge {
                 source: l.leader.clone(),
                 target: l.follower.clone(),
                 weight: CORRELATION_WEIGHT,
                 support: 0,
                 lag_s: l.lag_s,
+                basis: format!(
+                    "inferred: {} follows {}'s heading {:.2} s later",
+                    l.follower, l.leader, l.lag_s
+                ),
             });
         }
+    }
+    if added > 0 {
+        graph.notes.push(format!(
+            "{added} links come from lagged heading correlation (a drone following another's heading a hop later), not from turns"
+        ));
     }
     graph
 }
@@ -258,7 +354,7 @@ fn notes_on(
     let useful = useful_episodes(episodes);
     if useful < FEW_EPISODES {
         notes.push(format!(
-            "only {useful} manoeuvres with more than one drone turning: too few to be sure of the graph; links from lagged heading correlation were added"
+            "only {useful} manoeuvres with more than one drone turning: too few to be sure of the graph"
         ));
     }
     if let Some(who) = single_initiator(episodes) {
@@ -266,6 +362,7 @@ fn notes_on(
             "every manoeuvre started at drone {who}: links that never carried a manoeuvre first cannot be seen, so a mesh may look like a tree (confidence of star, tree and line lowered)"
         ));
     }
+    notes.extend(graph.notes.iter().cloned());
     let hidden = turns.iter().filter(|t| t.hidden_between.is_some()).count();
     if hidden > 0 {
         notes.push(format!(
@@ -276,6 +373,47 @@ fn notes_on(
     notes
 }
 
+/// Why the verdict is `unknown`, in words: always said, never left to guess.
+fn why_unknown(
+    turns: &[crate::turns::TurnEvent],
+    episodes: &[Episode],
+    graph: &CommGraph,
+    verdict: &Verdict,
+    params: &Params,
+) -> String {
+    let useful = useful_episodes(episodes);
+    let best = verdict
+        .scores
+        .iter()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(t, s)| (*t, *s));
+    if turns.is_empty() {
+        format!(
+            "unknown: no drone made a major turn ({}°–{}° within {} s), so no manoeuvre shows who talks to whom (drones flying straight, hovering, or circling steadily)",
+            params.turn_min_deg, params.turn_max_deg, params.turn_window_s
+        )
+    } else if useful == 0 {
+        format!(
+            "unknown: {} turns, but never two drones in one manoeuvre: the turns show no cascade",
+            turns.len()
+        )
+    } else if graph.edges.is_empty() {
+        format!(
+            "unknown: {useful} manoeuvres, but no link carried them consistently: the turns show no cascade structure"
+        )
+    } else if useful < FEW_EPISODES {
+        format!("unknown: only {useful} manoeuvres with more than one drone turning")
+    } else {
+        match best {
+            Some((t, s)) => format!(
+                "unknown: the likeliest topology, {t}, has confidence {s:.2}, below τ = {}",
+                params.tau
+            ),
+            None => "unknown: no topology fits".to_string(),
+        }
+    }
+}
+
 /// Infers the graph of some episodes and classifies it over the drones that took part.
 pub fn infer(
     episodes: &[Episode],
@@ -283,9 +421,131 @@ pub fn infer(
     positions: &Positions<'_>,
     params: &Params,
 ) -> (CommGraph, Verdict) {
-    let graph = graph_from_episodes(episodes, drones, positions, params);
+    let mut graph = graph_from_episodes(episodes, drones, positions, params);
+    weigh_links(&mut graph, episodes);
     let verdict = verdict_of(&graph, episodes, params);
     (graph, verdict)
+}
+
+/// The `basis` prefix of a ring's closing link inferred from a path's shape.
+const CLOSURE_BASIS: &str = "inferred: ring closure";
+
+/// Replaces the attributed links by the graph the cascade likelihood favours
+/// ([`crate::cascade`]): each link weighed by its posterior probability, with the manoeuvres
+/// it carried first as its support; then, where that graph is a path, decides the ring's
+/// closing link.
+fn weigh_links(graph: &mut CommGraph, episodes: &[Episode]) {
+    let cascades = Cascades::new(episodes, &graph.nodes, graph.model);
+    if cascades.len() == 0 {
+        return;
+    }
+    let index: HashMap<&str, usize> = graph
+        .nodes
+        .iter()
+        .enumerate()
+        .map(|(i, d)| (d.as_str(), i))
+        .collect();
+    let start: Vec<(usize, usize)> = graph
+        .edges
+        .iter()
+        .filter_map(|e| {
+            Some((
+                *index.get(e.source.as_str())?,
+                *index.get(e.target.as_str())?,
+            ))
+        })
+        .collect();
+    let found = cascades.search(&start);
+    let links: Vec<(usize, usize)> = found.iter().map(|f| f.0).collect();
+    let carried = cascades.carried(&links);
+    let mut edges = Vec::new();
+    for &((a, b), posterior) in &found {
+        let c = carried.get(&(a, b)).copied().unwrap_or_default();
+        if posterior < 0.5 {
+            continue;
+        }
+        let (first, lag) = if c.count > 0 {
+            let a_led = 2 * c.led_by_first >= c.count;
+            (a_led, c.lag_sum / c.count as f64)
+        } else {
+            let (_, l) = cascades.lead(a, b);
+            (l >= 0.0, l.abs())
+        };
+        let (src, dst) = if first { (a, b) } else { (b, a) };
+        edges.push(GraphEdge {
+            source: graph.nodes[src].clone(),
+            target: graph.nodes[dst].clone(),
+            weight: posterior,
+            support: c.count,
+            lag_s: lag.abs(),
+            basis: if c.count > 0 {
+                CARRIED.to_string()
+            } else {
+                "inferred: the timing of every manoeuvre fits it better with it than without"
+                    .to_string()
+            },
+        });
+    }
+    let kept: Vec<(usize, usize)> = edges
+        .iter()
+        .filter_map(|e| {
+            Some((
+                *index.get(e.source.as_str())?,
+                *index.get(e.target.as_str())?,
+            ))
+        })
+        .collect();
+    // Over the drones that took part: a path over all of them may close into a ring.
+    let mut active: Vec<usize> = kept.iter().flat_map(|&(a, b)| [a, b]).collect();
+    active.sort_unstable();
+    active.dedup();
+    let local: HashMap<usize, usize> = active.iter().enumerate().map(|(i, &v)| (v, i)).collect();
+    let local_links: Vec<(usize, usize)> = kept.iter().map(|(a, b)| (local[a], local[b])).collect();
+    let sub = Cascades::new(
+        episodes,
+        &active
+            .iter()
+            .map(|&v| graph.nodes[v].clone())
+            .collect::<Vec<_>>(),
+        graph.model,
+    );
+    if let Some(c) = ring_closure(&sub, active.len(), &local_links) {
+        let (a, b) = (active[c.ends.0], active[c.ends.1]);
+        let (na, nb) = (graph.nodes[a].clone(), graph.nodes[b].clone());
+        let (together, lead) = cascades.lead(a, b);
+        let (src, dst) = if lead >= 0.0 { (&na, &nb) } else { (&nb, &na) };
+        let why = if c.survival_ll > -1.0 {
+            format!(
+                "{na} and {nb}, the ends of the chain, turn together ({:.2} s apart on average over \
+                 {together} manoeuvres), as a ring's two farthest drones do from any leader and a \
+                 line's ends only from its middle drone",
+                lead.abs()
+            )
+        } else {
+            format!(
+                "{na} and {nb}, the ends of the chain, do not turn together: a link between them \
+                 would have arrived before they turned (log-likelihood {:.1})",
+                c.survival_ll
+            )
+        };
+        graph.ring_closure = Some(c.ring);
+        graph.notes.push(format!(
+            "ring {:.2}, line {:.2}: the closing link {na}–{nb} never carries a manoeuvre first; {why}",
+            c.ring,
+            1.0 - c.ring
+        ));
+        if c.ring >= 0.5 {
+            edges.push(GraphEdge {
+                source: src.clone(),
+                target: dst.clone(),
+                weight: c.ring,
+                support: 0,
+                lag_s: lead.abs(),
+                basis: format!("{CLOSURE_BASIS}: {why}"),
+            });
+        }
+    }
+    graph.edges = edges;
 }
 
 /// Classifies a graph over the drones that took part in the episodes, with the caveats of
@@ -312,6 +572,17 @@ fn verdict_of(graph: &CommGraph, episodes: &[Episode], params: &Params) -> Verdi
         .collect();
     let useful = useful_episodes(episodes);
     let mut verdict = classify(active.len(), &links, useful, params.tau);
+    if let Some(p) = graph.ring_closure {
+        // A path that may close: the ring and the line share the one graph's score, in the
+        // proportion the closing link's evidence gives.
+        let both = [Topology::Ring, Topology::Line]
+            .iter()
+            .filter_map(|t| verdict.scores.get(t).copied())
+            .fold(0.0, f64::max);
+        verdict.scores.insert(Topology::Ring, both * p);
+        verdict.scores.insert(Topology::Line, both * (1.0 - p));
+        verdict.discount(&[], 1.0, params.tau);
+    }
     let resolution = RESOLUTION_SDS * params.min_delay_sd_s;
     if graph.delay.mean_s < resolution {
         // Hops faster than turn times can be told apart: the order of turns is noise.

@@ -99,6 +99,21 @@ pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f
     .into_iter()
     .map(|t| (t, 0.0))
     .collect();
+    let evidence = 1.0 - (-(episodes as f64) / 3.0).exp();
+    if n == 2 && !links.is_empty() {
+        // Two drones and their link: a chain of two, whatever else it might grow into.
+        let conf = evidence * links.iter().map(|l| l.w).fold(0.0, f64::max);
+        scores.insert(Topology::Line, conf);
+        return Verdict {
+            topology: if conf >= tau {
+                Topology::Line
+            } else {
+                Topology::Unknown
+            },
+            confidence: conf,
+            scores,
+        };
+    }
     if n < 3 || links.is_empty() {
         return Verdict {
             topology: Topology::Unknown,
@@ -106,7 +121,6 @@ pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f
             scores,
         };
     }
-    let evidence = 1.0 - (-(episodes as f64) / 3.0).exp();
 
     // Maximum spanning forest; links left out are the redundancy.
     let mut sorted = links.clone();
@@ -336,10 +350,12 @@ mod tests {
     #[test]
     fn no_graph_or_little_evidence_is_unknown() {
         assert_eq!(classify(9, &[], 20, 0.5).topology, Topology::Unknown);
+        // Two drones and their link are a chain of two; without the link, nothing.
         assert_eq!(
             classify(2, &[(0, 1, 1.0)], 20, 0.5).topology,
-            Topology::Unknown
+            Topology::Line
         );
+        assert_eq!(classify(2, &[], 20, 0.5).topology, Topology::Unknown);
         let l: Vec<(usize, usize, f64)> = star(9).into_iter().map(|(a, b)| (a, b, 1.0)).collect();
         assert_eq!(
             classify(9, &l, 1, 0.5).topology,

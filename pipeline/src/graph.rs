@@ -49,13 +49,22 @@ pub struct GraphEdge {
     pub source: String,
     /// The drone that follows.
     pub target: String,
-    /// Usage: the fraction of co-observed episodes in which the link carried the manoeuvre.
+    /// How sure the link is, in [0, 1]: its posterior probability under the cascade model
+    /// (see [`crate::cascade`]), or, before that model has weighed it, its usage (the fraction of
+    /// co-observed episodes in which it carried the manoeuvre).
     pub weight: f64,
-    /// Episodes' worth of support.
+    /// Manoeuvres the link carried first: episodes in which it was the likeliest way the
+    /// follower heard of the manoeuvre (0 for a link that is known otherwise, see `basis`).
     pub support: usize,
     /// Mean lag between the two turns, seconds.
     pub lag_s: f64,
+    /// How the link is known: `carried` (it carried `support` manoeuvres first), or
+    /// `inferred: …` with the evidence in words.
+    pub basis: String,
 }
+
+/// The `basis` of a link that carried manoeuvres first.
+pub const CARRIED: &str = "carried";
 
 /// The per-hop delay as estimated: uniform between `min_s` and `max_s`, blurred by the
 /// uncertainty of turn times.
@@ -69,14 +78,18 @@ pub struct DelayEstimate {
     pub min_s: f64,
     /// Longest delay, seconds.
     pub max_s: f64,
+    /// Where the figures come from: `measured` (learned from the lags of attributed turns),
+    /// `given` (the `delay_s` parameter), or `prior` (no lag to learn from: the starting value,
+    /// not a measurement).
+    pub source: &'static str,
 }
 
 /// The delay density: uniform on `[lo, hi]` convolved with a normal law of spread `blur`.
-#[derive(Debug, Clone, Copy)]
-struct DelayModel {
-    lo: f64,
-    hi: f64,
-    blur: f64,
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct DelayModel {
+    pub(crate) lo: f64,
+    pub(crate) hi: f64,
+    pub(crate) blur: f64,
 }
 
 /// ∬ Φ: ((x² + 1)·Φ(x) + x·φ(x)) / 2, an antiderivative of [`cdf_integral`].
@@ -90,7 +103,33 @@ fn cdf_integral(x: f64) -> f64 {
 }
 
 impl DelayModel {
-    fn density(&self, lag: f64) -> f64 {
+    /// The probability that a delay exceeds `lag`: a message sent `lag` ago has not arrived.
+    pub(crate) fn survival(&self, lag: f64) -> f64 {
+        let s = self.blur;
+        if lag < self.lo - 8.0 * s {
+            return 1.0;
+        }
+        if lag > self.hi + 8.0 * s {
+            return 0.0;
+        }
+        let w = self.hi - self.lo;
+        let below = if w < 1e-6 {
+            cdf((lag - 0.5 * (self.lo + self.hi)) / s)
+        } else {
+            s * (cdf_integral((lag - self.lo) / s) - cdf_integral((lag - self.hi) / s)) / w
+        };
+        (1.0 - below).clamp(0.0, 1.0)
+    }
+
+    /// The density of "the first message came from a drone whose turn was not seen": as
+    /// unlikely as a lag three spreads past the window, and never below a thousandth of the
+    /// density at the window's middle.
+    pub(crate) fn unseen(&self) -> f64 {
+        self.density(self.hi + 3.0 * self.blur)
+            .max(1e-3 * self.density(0.5 * (self.lo + self.hi)))
+    }
+
+    pub(crate) fn density(&self, lag: f64) -> f64 {
         let w = self.hi - self.lo;
         if w < 1e-6 {
             return pdf(lag, 0.5 * (self.lo + self.hi), self.blur);
@@ -113,7 +152,7 @@ impl DelayModel {
     /// to lie in (`[c0, c1]` for the child, `[p0, p1]` for the parent; equal ends for a turn
     /// seen as it happened): `∬ f(t − s) dt ds / (|c|·|p|)`. Every candidate parent of one
     /// child is weighed on the same footing, whether seen or hidden.
-    fn pair_density(&self, (c0, c1): (f64, f64), (p0, p1): (f64, f64)) -> f64 {
+    pub(crate) fn pair_density(&self, (c0, c1): (f64, f64), (p0, p1): (f64, f64)) -> f64 {
         const EPS: f64 = 1e-6;
         let (wc, wp) = (c1 - c0, p1 - p0);
         match (wc < EPS, wp < EPS) {
@@ -141,6 +180,7 @@ impl DelayModel {
             sd_s: (w * w / 12.0 + self.blur * self.blur).sqrt(),
             min_s: self.lo,
             max_s: self.hi,
+            source: "prior",
         }
     }
 }
@@ -169,6 +209,13 @@ pub struct CommGraph {
     pub attributions: Vec<Vec<Attribution>>,
     /// Per unordered pair of node indices: summed support (both directions).
     pub pair_support: HashMap<(usize, usize), f64>,
+    /// The delay law behind [`CommGraph::delay`].
+    pub(crate) model: DelayModel,
+    /// What the inference concluded beyond the links that carried manoeuvres, in words.
+    pub notes: Vec<String>,
+    /// When the links form a path that may close into a ring: the ring's probability against
+    /// the line.
+    pub ring_closure: Option<f64>,
 }
 
 /// The delay window is fitted to this quantile of the attributed lags at each end: near the
@@ -295,6 +342,7 @@ pub fn graph_from_episodes(
         .collect();
 
     let fixed = params.delay_s > 0.0;
+    let mut measured = false;
     let mu0 = if fixed {
         params.delay_s
     } else {
@@ -322,9 +370,7 @@ pub fn graph_from_episodes(
     let mut posteriors: Vec<Vec<Vec<(usize, f64)>>> = Vec::new();
     let mut null_posterior: Vec<Vec<f64>> = Vec::new();
     for round in 0..params.em_iterations.max(1) {
-        let null = model
-            .density(model.hi + 3.0 * model.blur)
-            .max(1e-3 * model.density(0.5 * (model.lo + model.hi)));
+        let null = model.unseen();
         let candidates = candidates_under(&model, episodes, &spread, null);
         let prior = ParentPrior::new(&candidates, &ids, &spatial, n, alpha);
         learn_parent_weights(&mut theta, &candidates, &ids, &prior, null, n);
@@ -370,6 +416,7 @@ pub fn graph_from_episodes(
             let mut usual = usual_parent_lags(episodes, &ids, &theta, &prior, n, model.hi);
             if let Some(m) = fit_window(&mut lags, &mut usual, params.min_delay_sd_s) {
                 model = m;
+                measured = true;
             }
         }
     }
@@ -435,6 +482,7 @@ pub fn graph_from_episodes(
             weight: rate.min(1.0),
             support: s.round() as usize,
             lag_s: if lw > 0.0 { ls / lw } else { 0.0 },
+            basis: CARRIED.to_string(),
         });
         kept[cell(a, b)] = true;
         kept[cell(b, a)] = true;
@@ -462,9 +510,21 @@ pub fn graph_from_episodes(
     CommGraph {
         nodes,
         edges,
-        delay: model.estimate(),
+        delay: DelayEstimate {
+            source: if fixed {
+                "given"
+            } else if measured {
+                "measured"
+            } else {
+                "prior"
+            },
+            ..model.estimate()
+        },
         attributions,
         pair_support,
+        model,
+        notes: Vec::new(),
+        ring_closure: None,
     }
 }
 

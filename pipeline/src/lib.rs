@@ -24,6 +24,7 @@
 #![deny(missing_docs)]
 
 pub mod analysis;
+pub mod cascade;
 pub mod classify;
 pub mod clip;
 pub mod correlation;

@@ -77,7 +77,21 @@ pub struct Params {
     pub segment_min_episodes: usize,
     /// Evidence needed for a topology change (log-likelihood ratio per link of the graph).
     pub change_threshold: f64,
+    /// Most memory one analysis may plan to hold, bytes: an analysis whose estimate
+    /// ([`crate::analysis::cost_of`]) is over it is refused before it starts. Set by whoever
+    /// runs the analysis (the CLI's and server's `--analysis-memory-mib`), not by name.
+    #[serde(skip)]
+    pub memory_budget_bytes: u64,
+    /// Most arithmetic one analysis may plan to do (multiply-adds of the smoothing and the turn
+    /// detector): the compute budget, checked like the memory one.
+    #[serde(skip)]
+    pub work_budget_ops: u64,
 }
+
+/// Default memory budget of one analysis: 4 GiB.
+pub const DEFAULT_MEMORY_BUDGET_BYTES: u64 = 4 << 30;
+/// Default compute budget of one analysis: 2·10¹¹ multiply-adds (minutes on one core, not hours).
+pub const DEFAULT_WORK_BUDGET_OPS: u64 = 200_000_000_000;
 
 impl Default for Params {
     fn default() -> Self {
@@ -113,6 +127,8 @@ impl Default for Params {
             tau: 0.5,
             segment_min_episodes: 6,
             change_threshold: 1.0,
+            memory_budget_bytes: DEFAULT_MEMORY_BUDGET_BYTES,
+            work_budget_ops: DEFAULT_WORK_BUDGET_OPS,
         }
     }
 }
@@ -204,8 +220,19 @@ impl Params {
         let ranged = |ok: fn(f64) -> bool, rule: &'static str| {
             num().and_then(|v| if ok(v) { Ok(v) } else { Err(invalid(rule)) })
         };
-        let positive = || ranged(|v| v > 0.0, "must be positive");
-        let non_negative = || ranged(|v| v >= 0.0, "must not be negative");
+        // Every parameter has a physical upper bound as well as a lower one: a value past it
+        // means nothing for a drone swarm and would only cost memory or time (a smoothing
+        // window of 1e9 s is an allocation of hundreds of gigabytes).
+        let within = |lo_open: bool, hi: f64, rule: &'static str| {
+            num().and_then(|v| {
+                let lo_ok = if lo_open { v > 0.0 } else { v >= 0.0 };
+                if lo_ok && v <= hi {
+                    Ok(v)
+                } else {
+                    Err(invalid(rule))
+                }
+            })
+        };
         let fraction = || ranged(|v| (0.0..=1.0).contains(&v), "must be between 0 and 1");
         let angle = || {
             ranged(
@@ -213,15 +240,17 @@ impl Params {
                 "must be between 0 and 180 degrees",
             )
         };
-        let count = || {
+        let count = |lo: usize, hi: usize, rule: &'static str| {
             value
                 .trim()
                 .parse::<usize>()
-                .map_err(|_| invalid("must be a whole number"))
+                .ok()
+                .filter(|v| (lo..=hi).contains(v))
+                .ok_or_else(|| invalid(rule))
         };
         match name {
-            "resample_hz" => self.resample_hz = positive()?,
-            "max_gap_s" => self.max_gap_s = positive()?,
+            "resample_hz" => self.resample_hz = within(true, 1000.0, "must be in (0, 1000] hertz")?,
+            "max_gap_s" => self.max_gap_s = within(true, 60.0, "must be in (0, 60] seconds")?,
             "smooth" => {
                 self.smooth = match value.trim() {
                     "1" | "true" | "yes" | "on" => true,
@@ -229,34 +258,74 @@ impl Params {
                     _ => return Err(invalid("must be 1 or 0")),
                 }
             }
-            "smooth_ma_s" => self.smooth_ma_s = positive()?,
-            "smooth_cc_s" => self.smooth_cc_s = non_negative()?,
-            "turn_window_s" => self.turn_window_s = positive()?,
+            "smooth_ma_s" => self.smooth_ma_s = within(true, 10.0, "must be in (0, 10] seconds")?,
+            "smooth_cc_s" => self.smooth_cc_s = within(false, 10.0, "must be in [0, 10] seconds")?,
+            "turn_window_s" => {
+                self.turn_window_s = within(true, 30.0, "must be in (0, 30] seconds")?
+            }
             "turn_min_deg" => self.turn_min_deg = angle()?,
             "turn_max_deg" => self.turn_max_deg = angle()?,
-            "hover_speed_mps" => self.hover_speed_mps = non_negative()?,
-            "refractory_s" => self.refractory_s = non_negative()?,
-            "censored_max_gap_s" => self.censored_max_gap_s = non_negative()?,
-            "delay_s" => self.delay_s = non_negative()?,
-            "min_delay_sd_s" => self.min_delay_sd_s = positive()?,
-            "spatial_scale" => self.spatial_scale = non_negative()?,
-            "parent_smoothing" => self.parent_smoothing = positive()?,
-            "em_iterations" => self.em_iterations = count()?,
+            "hover_speed_mps" => {
+                self.hover_speed_mps = within(false, 100.0, "must be in [0, 100] m/s")?
+            }
+            "refractory_s" => {
+                self.refractory_s = within(false, 600.0, "must be in [0, 600] seconds")?
+            }
+            "censored_max_gap_s" => {
+                self.censored_max_gap_s = within(false, 600.0, "must be in [0, 600] seconds")?
+            }
+            "delay_s" => self.delay_s = within(false, 60.0, "must be in [0, 60] seconds")?,
+            "min_delay_sd_s" => {
+                self.min_delay_sd_s = within(true, 60.0, "must be in (0, 60] seconds")?
+            }
+            "spatial_scale" => self.spatial_scale = within(false, 100.0, "must be in [0, 100]")?,
+            "parent_smoothing" => {
+                self.parent_smoothing = within(true, 1000.0, "must be in (0, 1000]")?
+            }
+            "em_iterations" => {
+                self.em_iterations = count(0, 100, "must be a whole number from 0 to 100")?
+            }
             "edge_min_rate" => self.edge_min_rate = fraction()?,
-            "edge_min_support" => self.edge_min_support = non_negative()?,
-            "background_frames" => self.background_frames = count()?.max(1),
-            "detect_threshold" => self.detect_threshold = positive()?,
-            "detect_min_area_px" => self.detect_min_area_px = count()?.max(1),
-            "stereo_row_tol_px" => self.stereo_row_tol_px = positive()?,
-            "track_gate" => self.track_gate = positive()?,
-            "track_confirm_hits" => self.track_confirm_hits = count()?.max(1),
-            "track_coast_s" => self.track_coast_s = non_negative()?,
-            "track_min_s" => self.track_min_s = non_negative()?,
-            "track_accel_mps2" => self.track_accel_mps2 = positive()?,
-            "track_noise_m" => self.track_noise_m = positive()?,
+            "edge_min_support" => {
+                self.edge_min_support = within(false, 10000.0, "must be in [0, 10000]")?
+            }
+            "background_frames" => {
+                self.background_frames = count(1, 1000, "must be a whole number from 1 to 1000")?
+            }
+            "detect_threshold" => {
+                self.detect_threshold = within(true, 255.0, "must be in (0, 255] gray levels")?
+            }
+            "detect_min_area_px" => {
+                self.detect_min_area_px =
+                    count(1, 1_000_000, "must be a whole number from 1 to 1000000")?
+            }
+            "stereo_row_tol_px" => {
+                self.stereo_row_tol_px = within(true, 1000.0, "must be in (0, 1000] pixels")?
+            }
+            "track_gate" => self.track_gate = within(true, 1e6, "must be in (0, 1e6]")?,
+            "track_confirm_hits" => {
+                self.track_confirm_hits = count(1, 1000, "must be a whole number from 1 to 1000")?
+            }
+            "track_coast_s" => {
+                self.track_coast_s = within(false, 600.0, "must be in [0, 600] seconds")?
+            }
+            "track_min_s" => {
+                self.track_min_s = within(false, 3600.0, "must be in [0, 3600] seconds")?
+            }
+            "track_accel_mps2" => {
+                self.track_accel_mps2 = within(true, 1000.0, "must be in (0, 1000] m/s²")?
+            }
+            "track_noise_m" => {
+                self.track_noise_m = within(true, 100.0, "must be in (0, 100] metres")?
+            }
             "tau" => self.tau = fraction()?,
-            "segment_min_episodes" => self.segment_min_episodes = count()?.max(1),
-            "change_threshold" => self.change_threshold = non_negative()?,
+            "segment_min_episodes" => {
+                self.segment_min_episodes =
+                    count(1, 10_000, "must be a whole number from 1 to 10000")?
+            }
+            "change_threshold" => {
+                self.change_threshold = within(false, 1e6, "must be in [0, 1e6]")?
+            }
             _ => {
                 return Err(ParamError::Unknown {
                     name: name.to_string(),
@@ -338,6 +407,28 @@ mod tests {
             Err(ParamError::Invalid { .. })
         ));
         assert!(matches!(p.apply(["tau"]), Err(ParamError::Invalid { .. })));
+        // Values that parse but mean nothing physical would only cost memory or time.
+        for (name, value) in [
+            ("smooth_ma_s", "1e9"),
+            ("smooth_cc_s", "1e9"),
+            ("resample_hz", "1e9"),
+            ("em_iterations", "1000000000000000000"),
+            ("turn_window_s", "1e6"),
+            ("background_frames", "0"),
+            ("segment_min_episodes", "1e9"),
+        ] {
+            let e = p.set(name, value).unwrap_err();
+            assert!(e.to_string().contains(name), "{e}");
+        }
+        assert_eq!(
+            Params::default(),
+            {
+                let mut q = Params::default();
+                let _ = q.set("smooth_ma_s", "1e9");
+                q
+            },
+            "a refused value leaves the parameters as they were"
+        );
         p.apply(["tau=0.7", " delay_s = 1.5"]).unwrap();
         assert_eq!((p.tau, p.delay_s), (0.7, 1.5));
         assert!(p.describe().contains("tau = 0.7"));

@@ -248,21 +248,18 @@ fn cross(a: P3, b: P3) -> P3 {
     ]
 }
 
-/// Kernels for every half-width up to the largest needed, so fill_boundary can shrink.
+/// The kernels of one pair of half-widths. Only the widths in use are built: `fill_boundary`
+/// builds each smaller pair as it steps down, so memory stays linear in the width.
 struct Kernels {
-    ma: Vec<Vec<f64>>,
-    cc: Vec<Vec<f64>>,
+    ma: Vec<f64>,
+    cc: Vec<f64>,
 }
 
 impl Kernels {
-    fn new(p: &Ccma) -> Self {
+    fn new(p: &Ccma, w_ma: usize, w_cc: usize) -> Self {
         Kernels {
-            ma: (0..=p.w_ma.max(1))
-                .map(|w| kernel(p.kernel_ma, 2 * w + 1))
-                .collect(),
-            cc: (0..=p.w_cc)
-                .map(|w| kernel(p.kernel_cc, 2 * w + 1))
-                .collect(),
+            ma: kernel(p.kernel_ma, 2 * w_ma + 1),
+            cc: kernel(p.kernel_cc, 2 * w_cc + 1),
         }
     }
 }
@@ -295,7 +292,7 @@ fn filter_none(
     correction: bool,
     kernels: &Kernels,
 ) -> Vec<P3> {
-    let k_ma = &kernels.ma[w_ma];
+    let k_ma = &kernels.ma;
     let ma = moving_average(points, k_ma);
     if !correction {
         return ma;
@@ -328,7 +325,7 @@ fn filter_none(
             ratio[i] = r.max(MIN_RADIUS_RATIO);
         }
     }
-    let k_cc = &kernels.cc[w_cc];
+    let k_cc = &kernels.cc;
     (0..n - 2 * w)
         .map(|j| {
             let c = j + w_cc + 1;
@@ -383,7 +380,7 @@ pub fn ccma(points: &[P3], p: &Ccma) -> Result<Vec<P3>, SmoothError> {
     } else {
         p.w_ma
     };
-    let kernels = Kernels::new(p);
+    let kernels = Kernels::new(p, p.w_ma, p.w_cc);
     let run = |pts: &[P3]| filter_none(pts, p.w_ma, p.w_cc, p.correction, &kernels);
     match p.boundary {
         Boundary::None => {
@@ -435,15 +432,16 @@ pub fn ccma(points: &[P3], p: &Ccma) -> Result<Vec<P3>, SmoothError> {
                     continue;
                 }
                 let (head, tail) = (&points[..2 * i + 1], &points[n - 2 * i - 1..]);
+                // Width (0, c) is a plain 3-point moving average around the point.
+                let small = Kernels::new(p, a.max(1), c);
                 let one = |pts: &[P3]| -> P3 {
                     if a == 0 {
-                        // Width (0, c): a plain 3-point moving average around the point.
                         let mid = pts.len() / 2;
-                        moving_average(&pts[mid - 1..=mid + 1], &kernels.ma[1])[0]
+                        moving_average(&pts[mid - 1..=mid + 1], &small.ma)[0]
                     } else if p.correction {
-                        filter_none(pts, a, c, true, &kernels)[0]
+                        filter_none(pts, a, c, true, &small)[0]
                     } else {
-                        moving_average(pts, &kernels.ma[a])[0]
+                        moving_average(pts, &small.ma)[0]
                     }
                 };
                 out[i] = one(head);
@@ -470,8 +468,11 @@ pub fn smooth_tracks(
                 .segments
                 .iter()
                 .map(|seg| {
-                    let w_ma = ((ma_s / seg.dt_s).round() as usize).max(1);
-                    let w_cc = (cc_s / seg.dt_s).round() as usize;
+                    // A window wider than the segment averages the whole segment either way:
+                    // the widths stop at its length, so the kernels stay as small as the data.
+                    let n = seg.points.len();
+                    let w_ma = ((ma_s / seg.dt_s).round().min(n as f64) as usize).max(1);
+                    let w_cc = (cc_s / seg.dt_s).round().min(n as f64) as usize;
                     let boundary = if seg.points.len() > 2 * (w_ma + w_cc + 1) {
                         Boundary::FillBoundary
                     } else {

@@ -1,0 +1,443 @@
+//! The likelihood of a whole communication graph under the flooding model, and the search for
+//! the graph it favours.
+//!
+//! ## The model
+//! A manoeuvre floods the graph: the initiator turns, and every other drone turns when the
+//! first message reaches it, one per-hop delay after one of its neighbours turned. Links are
+//! two-way. With the per-hop delay law learned by [`crate::graph`] (density `f`, survival
+//! `S(x) = P(delay > x)`), the turn of drone `v` at `t_v` in an episode has the density
+//!
+//! ```text
+//! L_v = ε + Σ_{u ∈ N(v)} f(t_v − t_u) · Π_{w ∈ N(v), w ≠ u} S(t_v − t_w)
+//! ```
+//!
+//! over its neighbours `N(v)` that turned in the episode: one of them delivered first, and the
+//! others' messages had not arrived yet (survival evidence, as in NetRate). `ε` is the density
+//! of a turn whose first message came from a drone whose turn was not seen. A turn made while
+//! hidden enters as the interval it must lie in (the density is averaged over it, the
+//! survival taken at its middle), so an occluded parent still explains its followers. The
+//! initiator's turn has no term. The log-likelihood of a graph is the sum of `ln L_v` over
+//! every non-initial turn of every episode. `f` and `S` are robust: [`OUTLIER_SHARE`] of the
+//! lags are taken to follow no law (a turn time measured wrong), spread evenly up to
+//! [`TAIL_SPAN`] times the delay window's end, so that one odd manoeuvre cannot decide a
+//! link.
+//!
+//! So a graph is penalised both for turns it cannot explain (no neighbour turned a delay
+//! earlier) and for links that would have delivered much earlier than the drone turned (a
+//! sibling that turned a whole hop before is no neighbour, and a tree's uncle is told apart
+//! from a mesh's second parent: the uncle's link would often have been first).
+//!
+//! ## The search
+//! Each link is a parameter with a prior: a swarm's graph is sparse and connected, so a link
+//! between two given drones has the prior probability `p = LINK_DEGREE / (n − 1)`, a mean
+//! degree of [`LINK_DEGREE`]. Starting from the links that carried turns (those
+//! [`crate::graph`] attributed), links are removed (and put back) one at a time, best
+//! log-posterior gain first, while a change gains: a link that only ever explained a lag that
+//! another neighbour explains as well, or whose messages would have arrived long before its
+//! drone turned, goes. Each kept link gets its posterior probability given the others,
+//! `σ(ΔlnL + ln(p / (1 − p)))`, as its weight.
+//!
+//! The search does not add links the attribution never found: with the delay law learned from
+//! the best-fitting lags, a second neighbour always explains the tail of the law a little
+//! better than one, so additions would turn every tree into a mesh (measured: a binary tree
+//! with a fixed root gained two uncles). Links that never carry a first arrival are decided
+//! by what the model predicts of their shape instead (below).
+//!
+//! ## Links that never carry a first arrival
+//! With one leader, a ring's closing link joins the two drones that turn last, at the same
+//! time: its messages always arrive after both turned, so it changes no likelihood and the
+//! search leaves it out, and the graph reads as a line with its leader in the middle. A line
+//! shows that pattern only when its fixed leader is exactly its middle drone (one of its `n`
+//! drones), a ring from any leader: among labelled graphs there are `n!/2` lines and
+//! `(n−1)!/2` rings, so a path centred on its leader is a ring with odds `n · exp(ΔlnL)`
+//! against a line, where `ΔlnL` is the survival evidence of the closing link (two ends that
+//! turn a hop apart contradict it). [`ring_closure`] makes that decision and says why.
+
+use std::collections::{BTreeSet, HashMap};
+
+use crate::episodes::Episode;
+use crate::graph::DelayModel;
+
+/// Mean degree behind the link prior: sparse and connected.
+pub const LINK_DEGREE: f64 = 2.5;
+/// Most link changes the search makes, per drone.
+const CHANGES_PER_DRONE: usize = 4;
+/// Share of hop timings that follow no law we know (a turn time measured wrong, a message
+/// that was lost and sent again): they are spread evenly over [`TAIL_SPAN`] windows.
+pub const OUTLIER_SHARE: f64 = 0.05;
+/// The outliers' lags spread over `[0, TAIL_SPAN × the delay window's end]`.
+const TAIL_SPAN: f64 = 3.0;
+/// Floor of any survival, so that its logarithm stays finite.
+const MIN_SURVIVAL: f64 = 1e-12;
+
+/// One turn as the likelihood sees it.
+#[derive(Debug, Clone, Copy)]
+struct Turn {
+    node: usize,
+    lo: f64,
+    hi: f64,
+}
+
+impl Turn {
+    fn mid(self) -> f64 {
+        0.5 * (self.lo + self.hi)
+    }
+}
+
+/// The episodes as node indices and turn intervals, with the delay law.
+pub(crate) struct Cascades {
+    n: usize,
+    model: DelayModel,
+    unseen: f64,
+    /// Per episode: its turns in time order.
+    episodes: Vec<Vec<Turn>>,
+    /// Per episode, per node: index of its turn, or `usize::MAX`.
+    at: Vec<Vec<usize>>,
+}
+
+fn key(a: usize, b: usize) -> (usize, usize) {
+    (a.min(b), a.max(b))
+}
+
+impl Cascades {
+    /// The episodes over `nodes` (labels not among them are left out).
+    pub(crate) fn new(episodes: &[Episode], nodes: &[String], model: DelayModel) -> Self {
+        let index: HashMap<&str, usize> = nodes
+            .iter()
+            .enumerate()
+            .map(|(i, d)| (d.as_str(), i))
+            .collect();
+        let n = nodes.len();
+        let mut eps = Vec::new();
+        let mut at = Vec::new();
+        for ep in episodes.iter().filter(|e| e.is_cascade()) {
+            let turns: Vec<Turn> = ep
+                .turns
+                .iter()
+                .filter_map(|t| {
+                    Some(Turn {
+                        node: *index.get(t.drone.as_str())?,
+                        lo: t.t_min(),
+                        hi: t.t_max(),
+                    })
+                })
+                .collect();
+            let mut pos = vec![usize::MAX; n];
+            for (k, t) in turns.iter().enumerate() {
+                pos[t.node] = k;
+            }
+            eps.push(turns);
+            at.push(pos);
+        }
+        Cascades {
+            n,
+            model,
+            unseen: model.unseen(),
+            episodes: eps,
+            at,
+        }
+    }
+
+    /// The robust delay density: the learned law, with [`OUTLIER_SHARE`] of the lags anywhere
+    /// in the tail span.
+    fn density(&self, child: (f64, f64), parent: (f64, f64)) -> f64 {
+        let span = TAIL_SPAN * self.model.hi.max(1e-3);
+        let lag = 0.5 * (child.0 + child.1) - 0.5 * (parent.0 + parent.1);
+        let tail = if (0.0..=span).contains(&lag) {
+            1.0 / span
+        } else {
+            0.0
+        };
+        (1.0 - OUTLIER_SHARE) * self.model.pair_density(child, parent) + OUTLIER_SHARE * tail
+    }
+
+    /// The robust survival, to match [`Cascades::density`].
+    fn survival(&self, lag: f64) -> f64 {
+        let span = TAIL_SPAN * self.model.hi.max(1e-3);
+        let tail = (1.0 - lag / span).clamp(0.0, 1.0);
+        ((1.0 - OUTLIER_SHARE) * self.model.survival(lag) + OUTLIER_SHARE * tail).max(MIN_SURVIVAL)
+    }
+
+    /// Episodes with a cascade.
+    pub(crate) fn len(&self) -> usize {
+        self.episodes.len()
+    }
+
+    /// The prior log-odds of one link.
+    pub(crate) fn link_log_odds(&self) -> f64 {
+        let p = (LINK_DEGREE / (self.n.max(2) - 1) as f64).clamp(1e-6, 0.5);
+        (p / (1.0 - p)).ln()
+    }
+
+    /// `ln L_v` of node `v`'s turn in episode `e` with neighbours `nb`, optionally with `extra`
+    /// counted as a neighbour and `skip` not. Zero for a drone that did not turn or initiated.
+    fn node_ll(
+        &self,
+        e: usize,
+        v: usize,
+        nb: &BTreeSet<usize>,
+        extra: Option<usize>,
+        skip: Option<usize>,
+    ) -> f64 {
+        let k = self.at[e][v];
+        if k == usize::MAX || k == 0 {
+            return 0.0;
+        }
+        let me = self.episodes[e][k];
+        // (density of being first, ln survival) of every neighbour that turned early enough
+        // to matter.
+        let mut parts: Vec<(f64, f64)> = Vec::new();
+        let mut consider = |u: usize| {
+            if Some(u) == skip || u == v {
+                return;
+            }
+            let j = self.at[e][u];
+            if j == usize::MAX {
+                return;
+            }
+            let p = self.episodes[e][j];
+            let lag = me.mid() - p.mid();
+            if me.hi - p.lo <= 0.0 {
+                // Turned after v: its message came too late to matter.
+                return;
+            }
+            let f = self.density((me.lo, me.hi), (p.lo, p.hi));
+            let s = self.survival(lag);
+            parts.push((f, s.ln()));
+        };
+        for &u in nb {
+            consider(u);
+        }
+        if let Some(x) = extra
+            && !nb.contains(&x)
+        {
+            consider(x);
+        }
+        let total_ln_s: f64 = parts.iter().map(|p| p.1).sum();
+        let first: f64 = parts
+            .iter()
+            .map(|&(f, ln_s)| f * (total_ln_s - ln_s).exp())
+            .sum();
+        (self.unseen * total_ln_s.exp() + first).max(1e-300).ln()
+    }
+
+    /// The change of the log-likelihood if link `a`–`b` is toggled in `adj`.
+    /// Every episode in which both turned counts: one where they turned far apart is survival
+    /// evidence against the link.
+    pub(crate) fn toggle_gain(&self, adj: &[BTreeSet<usize>], a: usize, b: usize) -> f64 {
+        let present = adj[a].contains(&b);
+        let mut gain = 0.0;
+        for (e, pos) in self.at.iter().enumerate() {
+            if pos[a] == usize::MAX || pos[b] == usize::MAX {
+                continue;
+            }
+            for (v, u) in [(a, b), (b, a)] {
+                let now = self.node_ll(e, v, &adj[v], None, None);
+                let then = if present {
+                    self.node_ll(e, v, &adj[v], None, Some(u))
+                } else {
+                    self.node_ll(e, v, &adj[v], Some(u), None)
+                };
+                gain += then - now;
+            }
+        }
+        gain
+    }
+
+    /// Over the episodes where both turned: how many, and the mean time from `a`'s turn to
+    /// `b`'s, seconds (negative when `b` turned first).
+    pub(crate) fn lead(&self, a: usize, b: usize) -> (usize, f64) {
+        let mut sum = 0.0;
+        let mut count = 0;
+        for (e, pos) in self.at.iter().enumerate() {
+            let (i, j) = (pos[a], pos[b]);
+            if i == usize::MAX || j == usize::MAX {
+                continue;
+            }
+            sum += self.episodes[e][j].mid() - self.episodes[e][i].mid();
+            count += 1;
+        }
+        (count, if count > 0 { sum / count as f64 } else { 0.0 })
+    }
+
+    /// The link search: from `start`, the links that carried turns, removes (or puts back) the
+    /// link of best log-posterior gain while one gains. Returns the links with each one's
+    /// posterior probability given the others.
+    pub(crate) fn search(&self, start: &[(usize, usize)]) -> Vec<((usize, usize), f64)> {
+        let n = self.n;
+        let odds = self.link_log_odds();
+        let mut adj: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); n];
+        for &(a, b) in start {
+            if a != b && a < n && b < n {
+                adj[a].insert(b);
+                adj[b].insert(a);
+            }
+        }
+        let mut candidates: Vec<(usize, usize)> = start
+            .iter()
+            .filter(|&&(a, b)| a != b && a < n && b < n)
+            .map(|&(a, b)| key(a, b))
+            .collect();
+        candidates.sort_unstable();
+        candidates.dedup();
+        let mut by_node: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for (i, &(a, b)) in candidates.iter().enumerate() {
+            by_node[a].push(i);
+            by_node[b].push(i);
+        }
+        // Net gain of toggling each candidate: likelihood change plus the prior's.
+        let net = |adj: &[BTreeSet<usize>], (a, b): (usize, usize)| {
+            let g = self.toggle_gain(adj, a, b);
+            if adj[a].contains(&b) {
+                g - odds
+            } else {
+                g + odds
+            }
+        };
+        let mut gains: Vec<f64> = candidates.iter().map(|&c| net(&adj, c)).collect();
+        for _ in 0..CHANGES_PER_DRONE * n + 16 {
+            let Some((best, &g)) = gains.iter().enumerate().max_by(|x, y| x.1.total_cmp(y.1))
+            else {
+                break;
+            };
+            if g <= 1e-9 {
+                break;
+            }
+            let (a, b) = candidates[best];
+            if !adj[a].remove(&b) {
+                adj[a].insert(b);
+                adj[b].insert(a);
+            } else {
+                adj[b].remove(&a);
+            }
+            // Toggling a–b changes the terms of a and b: every candidate touching them.
+            let mut touched: Vec<usize> = by_node[a].iter().chain(&by_node[b]).copied().collect();
+            touched.sort_unstable();
+            touched.dedup();
+            for i in touched {
+                gains[i] = net(&adj, candidates[i]);
+            }
+        }
+        let mut out = Vec::new();
+        for a in 0..n {
+            for &b in &adj[a] {
+                if a < b {
+                    // Removing it would lose `−toggle_gain`; with the prior, its posterior.
+                    let keep = -self.toggle_gain(&adj, a, b) + odds;
+                    out.push(((a, b), sigmoid(keep)));
+                }
+            }
+        }
+        out.sort_by_key(|x| x.0);
+        out
+    }
+}
+
+fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// A ring's closing link, decided from a path's shape (see the module doc).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Closure {
+    /// The path's two ends.
+    pub(crate) ends: (usize, usize),
+    /// Posterior probability of the ring against the line.
+    pub(crate) ring: f64,
+    /// The closing link's log-likelihood change (survival evidence; ≤ 0).
+    pub(crate) survival_ll: f64,
+}
+
+/// When `links` form a path over `n` drones whose every episode started at its middle drone,
+/// the odds of the ring that closes it against the line it is.
+pub(crate) fn ring_closure(
+    cascades: &Cascades,
+    n: usize,
+    links: &[(usize, usize)],
+) -> Option<Closure> {
+    if n < 4 || links.len() != n - 1 {
+        return None;
+    }
+    let mut adj: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); n];
+    for &(a, b) in links {
+        adj[a].insert(b);
+        adj[b].insert(a);
+    }
+    if adj.iter().any(|s| s.len() > 2 || s.is_empty()) {
+        return None;
+    }
+    let ends: Vec<usize> = (0..n).filter(|&v| adj[v].len() == 1).collect();
+    if ends.len() != 2 {
+        return None;
+    }
+    // A connected path: walk it from one end.
+    let mut order = vec![ends[0]];
+    let mut prev = usize::MAX;
+    while order.len() < n {
+        let cur = *order.last()?;
+        let next = adj[cur].iter().copied().find(|&x| x != prev)?;
+        prev = cur;
+        order.push(next);
+    }
+    let (a, b) = (ends[0], ends[1]);
+    if *order.last()? != b {
+        return None;
+    }
+    // The closing link's evidence: its messages must not have arrived before either end
+    // turned. Ends that turn a hop or more apart (a line led from anywhere but its middle, or
+    // from changing drones) contradict it; ends that turn together do not.
+    let survival_ll = cascades.toggle_gain(&adj, a, b);
+    let log_odds = (n as f64).ln() + survival_ll;
+    Some(Closure {
+        ends: (a, b),
+        ring: sigmoid(log_odds),
+        survival_ll,
+    })
+}
+
+/// What the final graph says of one link: the manoeuvres it carried first, who led, the lag.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(crate) struct Carried {
+    /// Episodes in which the link was the likeliest first arrival.
+    pub(crate) count: usize,
+    /// … of which the lower-indexed drone led.
+    pub(crate) led_by_first: usize,
+    /// Summed lag over those episodes, seconds.
+    pub(crate) lag_sum: f64,
+}
+
+impl Cascades {
+    /// For every link of `links`: the episodes in which it was the likeliest first arrival of a
+    /// turn, under the graph `links`.
+    pub(crate) fn carried(&self, links: &[(usize, usize)]) -> HashMap<(usize, usize), Carried> {
+        let mut adj: Vec<Vec<usize>> = vec![Vec::new(); self.n];
+        for &(a, b) in links {
+            adj[a].push(b);
+            adj[b].push(a);
+        }
+        let mut out: HashMap<(usize, usize), Carried> = HashMap::new();
+        for (e, turns) in self.episodes.iter().enumerate() {
+            for me in turns.iter().skip(1) {
+                let v = me.node;
+                let best = adj[v]
+                    .iter()
+                    .filter_map(|&u| {
+                        let j = self.at[e][u];
+                        let p = *self.episodes[e].get(j)?;
+                        let f = self.density((me.lo, me.hi), (p.lo, p.hi));
+                        (f > self.unseen).then_some((u, f, me.mid() - p.mid()))
+                    })
+                    .max_by(|x, y| x.1.total_cmp(&y.1));
+                if let Some((u, _, lag)) = best {
+                    let c = out.entry(key(u, v)).or_default();
+                    c.count += 1;
+                    c.lag_sum += lag;
+                    if u < v {
+                        c.led_by_first += 1;
+                    }
+                }
+            }
+        }
+        out
+    }
+}

@@ -1,0 +1,146 @@
+//! Valid but hostile requests: parameters that would exhaust the machine, and a job that kills
+//! its process. Real servers on loopback, real SQLite files.
+
+mod common;
+
+use common::*;
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+use tempfile::TempDir;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn huge_parameters_are_refused_and_a_job_over_its_budget_fails_cleanly() {
+    let dir = TempDir::new().unwrap();
+    let tracks = simulate(dir.path(), &["--duration", "60"]);
+    let s = Server::start(
+        &dir.path().join("data"),
+        &["--workers", "1", "--analysis-memory-mib", "16"],
+    )
+    .await;
+    let rec = s.upload_ok(&tracks).await;
+    // Each of these once passed validation and made the worker allocate hundreds of
+    // gigabytes, or run for ever.
+    for (name, value) in [
+        ("smooth_ma_s", json!(1e9)),
+        ("smooth_cc_s", json!(1e9)),
+        ("resample_hz", json!(1e9)),
+        ("em_iterations", json!(1_000_000_000_000_000_000u64)),
+        ("turn_window_s", json!(1e6)),
+        ("background_frames", json!(1_000_000_000)),
+    ] {
+        let r = s
+            .submit(
+                json!({"recording_id": rec["id"], "params": {name: value}}),
+                None,
+            )
+            .await;
+        assert_problem(r, StatusCode::UNPROCESSABLE_ENTITY, name).await;
+    }
+    assert_eq!(
+        s.json("/v1/jobs").await["items"],
+        json!([]),
+        "nothing stored"
+    );
+
+    // Within every bound, but 9 drones × 60 s at 1 kHz is over a 16 MiB budget: the job fails
+    // at once with the parameter and the limit named, and the server goes on serving.
+    let job = s
+        .submit_ok(json!({"recording_id": rec["id"], "params": {"resample_hz": 1000}}))
+        .await;
+    let done = s.wait_job(job["id"].as_str().unwrap(), is_final).await;
+    assert_eq!(done["state"], "failed", "{done}");
+    let error = done["error"].as_str().unwrap();
+    assert!(
+        error.contains("resample_hz") && error.contains("budget"),
+        "{error}"
+    );
+    assert_eq!(done["attempts"], 1, "a refusal is not retried");
+    let ok = s.submit_ok(json!({"recording_id": rec["id"]})).await;
+    let ok = s.wait_job(ok["id"].as_str().unwrap(), is_final).await;
+    assert_eq!(ok["state"], "succeeded", "{ok}");
+    s.stop().await;
+}
+
+async fn job(http: &reqwest::Client, base: &str, id: &str) -> Value {
+    http.get(format!("{base}/v1/jobs/{id}"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
+
+/// A job whose worker dies is quarantined: it runs again only alone, and a second death fails
+/// it for good, while the job queued beside it is never taken down with it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_that_kills_its_process_twice_is_failed_and_runs_alone_in_between() {
+    let dir = TempDir::new().unwrap();
+    let tracks = simulate(dir.path(), &["--duration", "60", "--topology", "ring"]);
+    let data = dir.path().join("data");
+    let http = reqwest::Client::new();
+    let args = ["--workers", "2", "--lease-secs", "1"];
+    let start = || async {
+        let port = free_port();
+        let base = format!("http://127.0.0.1:{port}");
+        let child = spawn_binary(&data, port, &args);
+        wait_http(&http, &base).await;
+        (child, base)
+    };
+    let (mut child, base) = start().await;
+    let rec: Value = http
+        .post(format!("{base}/v1/recordings"))
+        .header("content-type", "text/csv")
+        .body(std::fs::read(&tracks).unwrap())
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let submit = |base: String, params: Value| {
+        let http = http.clone();
+        let rec = rec["id"].clone();
+        async move {
+            let j: Value = http
+                .post(format!("{base}/v1/jobs"))
+                .json(&json!({"recording_id": rec, "params": params}))
+                .send()
+                .await
+                .unwrap()
+                .json()
+                .await
+                .unwrap();
+            j["id"].as_str().unwrap().to_string()
+        }
+    };
+    let bad = submit(base.clone(), slow_params(3.0)).await;
+    wait_job(&http, &base, &bad, |j| j["stage"] == "smooth").await;
+    child.kill().unwrap();
+    child.wait().unwrap();
+
+    let (mut child, base) = start().await;
+    // Once its lease runs out the job is quarantined, and runs again as soon as nothing else
+    // runs; the job submitted then waits, although a second worker is idle.
+    wait_job(&http, &base, &bad, |j| j["attempts"] == 2).await;
+    let other = submit(base.clone(), json!({})).await;
+    wait_job(&http, &base, &bad, |j| j["stage"] == "smooth").await;
+    let beside = job(&http, &base, &other).await;
+    assert_eq!(beside["state"], "queued", "{beside}");
+    child.kill().unwrap();
+    child.wait().unwrap();
+
+    let (mut child, base) = start().await;
+    let failed = wait_job(&http, &base, &bad, is_final).await;
+    let done = wait_job(&http, &base, &other, is_final).await;
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert_eq!(failed["state"], "failed", "{failed}");
+    assert!(
+        failed["error"].as_str().unwrap().contains("twice"),
+        "{failed}"
+    );
+    assert_eq!(failed["attempts"], 2);
+    assert_eq!(done["state"], "succeeded", "{done}");
+    assert_eq!(done["attempts"], 1, "the job beside it lost no attempt");
+}
