@@ -325,6 +325,136 @@ fn degenerate_input_gives_unknown_or_a_clear_error() {
 }
 
 #[test]
+fn a_ring_led_from_one_drone_closes_and_a_line_led_from_its_end_does_not() {
+    // With one leader the ring's closing link never carries a manoeuvre first: it is inferred
+    // from the chain's ends turning together, and said so.
+    for seed in [3, 4] {
+        let cfg = SimConfig {
+            initiator: InitiatorSpec::Central,
+            ..flight(TopologySpec::Ring, 9, seed)
+        };
+        let (r, ev) = check(&cfg);
+        assert_eq!(r.verdict.topology, Topology::Ring, "{:?}", r.verdict);
+        assert!(ev.edges.f1 >= 0.95, "{:?}", ev.edges);
+        let closing: Vec<_> = r
+            .graph
+            .edges
+            .iter()
+            .filter(|e| e.basis.starts_with("inferred: ring closure"))
+            .collect();
+        assert_eq!(closing.len(), 1, "{:?}", r.graph.edges);
+        assert_eq!(closing[0].support, 0);
+        assert!(
+            r.notes.iter().any(|n| n.contains("closing link")),
+            "{:?}",
+            r.notes
+        );
+        // Every other link carried manoeuvres first, and says how many.
+        for e in r.graph.edges.iter().filter(|e| e.basis == "carried") {
+            assert!(e.support > 0, "{e:?}");
+        }
+    }
+    // A line led from one end: the ends turn eight hops apart, so a closing link is contradicted.
+    let run = simulate(&flight(TopologySpec::Line, 9, 5)).unwrap();
+    let end = {
+        let mut degree: BTreeMap<&str, usize> = BTreeMap::new();
+        for e in &run.truth.edges {
+            *degree.entry(e.0.as_str()).or_default() += 1;
+            *degree.entry(e.1.as_str()).or_default() += 1;
+        }
+        degree
+            .into_iter()
+            .find(|(_, d)| *d == 1)
+            .unwrap()
+            .0
+            .to_string()
+    };
+    let cfg = SimConfig {
+        initiator: InitiatorSpec::Fixed(end),
+        ..flight(TopologySpec::Line, 9, 5)
+    };
+    let (r, _) = check(&cfg);
+    assert_eq!(r.verdict.topology, Topology::Line, "{:?}", r.verdict);
+    assert!(r.graph.edges.iter().all(|e| e.basis == "carried"));
+}
+
+#[test]
+fn the_report_says_why_and_where_its_figures_come_from() {
+    // No turns at all: unknown, with the reason; the delay is the prior, not a measurement.
+    let straight = |k: usize| Track {
+        id: k.to_string(),
+        points: (0..1200)
+            .map(|i| TrackPoint {
+                t: i as f64 * 0.1,
+                x: 0.5 * i as f64 * 0.1,
+                y: k as f64,
+                z: 1.0,
+            })
+            .collect(),
+    };
+    let r = report(&Tracks {
+        tracks: (1..=5).map(straight).collect(),
+    });
+    assert_eq!(r.verdict.topology, Topology::Unknown);
+    assert!(
+        r.notes
+            .iter()
+            .any(|n| n.contains("no drone made a major turn")),
+        "{:?}",
+        r.notes
+    );
+    assert_eq!(r.delay.source, "prior");
+    assert!(r.graph.edges.is_empty());
+    // A measured flight: the delay is measured, and no link is without support or basis.
+    let (r, _) = check(&flight(TopologySpec::Star, 9, 6));
+    assert_eq!(r.delay.source, "measured");
+    for e in &r.graph.edges {
+        assert!(e.support > 0 || e.basis.starts_with("inferred"), "{e:?}");
+    }
+    assert!(
+        !r.notes.iter().any(|n| n.contains("heading correlation")),
+        "{:?}",
+        r.notes
+    );
+    // Two drones, b turning 90° one second after a, every 12 s: a chain of two.
+    let turning = |id: &str, lag: f64| {
+        let (mut x, mut y) = (0.0, f64::from(u8::from(id == "b")));
+        let points = (0..2400)
+            .map(|i| {
+                let t = i as f64 * 0.1;
+                let turns = ((t - 10.0 - lag) / 12.0).floor().max(-1.0) + 1.0;
+                let h = turns * std::f64::consts::FRAC_PI_2;
+                x += 0.05 * h.cos();
+                y += 0.05 * h.sin();
+                TrackPoint { t, x, y, z: 1.0 }
+            })
+            .collect();
+        Track {
+            id: id.to_string(),
+            points,
+        }
+    };
+    let r = report(&Tracks {
+        tracks: vec![turning("a", 0.0), turning("b", 1.0)],
+    });
+    assert_eq!(
+        r.verdict.topology,
+        Topology::Line,
+        "{:?} {:?}",
+        r.verdict,
+        r.notes
+    );
+    assert_eq!(r.graph.edges.len(), 1);
+    assert_eq!(
+        (
+            r.graph.edges[0].source.as_str(),
+            r.graph.edges[0].target.as_str()
+        ),
+        ("a", "b")
+    );
+}
+
+#[test]
 fn an_analysis_over_its_budget_is_refused_before_it_starts() {
     let run = simulate(&flight(TopologySpec::Star, 6, 41)).unwrap();
     let t = tracks(&run);
