@@ -1,4 +1,4 @@
-//! The REST API (DESIGN section 4.1): routes, handlers, bearer tokens, and the OpenAPI document
+//! The REST API: routes, handlers, bearer tokens, and the OpenAPI document
 //! generated from the handlers' annotations.
 
 use std::sync::Arc;
@@ -838,7 +838,7 @@ pub(crate) async fn finished_job(app: &AppState, id: &str) -> Result<Job, ApiErr
     Ok(job)
 }
 
-/// The version-1 report (DESIGN section 4) of a succeeded job: the document `swarmtopo analyze
+/// The version-1 report of a succeeded job: the document `swarmtopo analyze
 /// --json` prints for the same recording and parameters.
 #[utoipa::path(get, path = "/v1/jobs/{id}/report", tag = "jobs",
     params(("id" = String, Path, description = "Job id")),

@@ -45,7 +45,7 @@ pub struct ExperimentsArgs {
 struct Row {
     name: &'static str,
     paper: &'static str,
-    /// Counts towards the targets of DESIGN section 7.
+    /// Counts towards the accuracy targets.
     target: bool,
     config: Box<dyn Fn(u64) -> SimConfig + Sync>,
 }

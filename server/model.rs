@@ -1,4 +1,4 @@
-//! The resources of the server's API (DESIGN section 4.1): what the store returns and REST
+//! The resources of the server's API: what the store returns and REST
 //! serves.
 
 use serde::Serialize;

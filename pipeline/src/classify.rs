@@ -1,6 +1,6 @@
 //! Classification: which template the inferred graph is closest to, with a confidence each.
 //!
-//! Each template (DESIGN section 5) is a structural class: a line is a chain, a star a tree with
+//! Each template is a structural class: a line is a chain, a star a tree with
 //! one hub (hub-and-spoke, or a hub with arms), a tree a hierarchy with more than one branching
 //! relay, a ring one cycle through every drone, a mesh a connected graph with redundant paths.
 //! The score of a template is `exp(−cost)`, where the cost is an estimate of the edits that

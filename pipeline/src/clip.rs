@@ -1,4 +1,4 @@
-//! The stereo clip archive (DESIGN section 3.2): a zip or a tar (optionally gzip-compressed)
+//! The stereo clip archive (README, "Input formats"): a zip or a tar (optionally gzip-compressed)
 //! holding `rig.json`, `left/NNNNNN.png|jpg` and `right/NNNNNN.png|jpg`, optionally
 //! `frames.csv` and `truth.json`, read from bytes into a [`Clip`].
 //!

@@ -1,4 +1,4 @@
-//! Scoring against the ground truth (DESIGN section 6).
+//! Scoring against the ground truth (README, "Scoring").
 //!
 //! - Turns: a detected turn is a true positive when a truth turn of the same drone lies within
 //!   ±[`TURN_TOLERANCE_S`] (the paper's rule); each truth turn matches at most once, and the

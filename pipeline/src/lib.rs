@@ -5,7 +5,7 @@
 //! simulator all call the same functions.
 //!
 //! Modules, in the order the data flows:
-//! - [`tracks`]: the track-stream formats (CSV and NDJSON, DESIGN section 3.1) to [`Tracks`].
+//! - [`tracks`]: the track-stream formats (CSV and NDJSON) to [`Tracks`].
 //! - [`resample`]: each drone onto a uniform time grid, split at long gaps.
 //! - [`smooth`]: CCMA, the curvature-corrected moving average.
 //! - [`turns`]: major turns from the heading change over a time window.

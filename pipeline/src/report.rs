@@ -1,4 +1,4 @@
-//! The version-1 report (DESIGN section 4): what `swarmtopo analyze --json` prints and the
+//! The version-1 report: what `swarmtopo analyze --json` prints and the
 //! server serves.
 
 use std::collections::BTreeMap;

@@ -1,5 +1,5 @@
 //! CCMA: curvature-corrected moving average (Steinecker & Wuensche, IEEE IV 2023), exactly as
-//! DESIGN section 5.1 describes it, after the reference implementation (UniBwTAS/ccma).
+//! the reference implementation (UniBwTAS/ccma) computes it.
 //!
 //! A moving average shrinks curves: a point on a circle of radius R comes out at radius
 //! `r·R` with `r = K[centre] + 2·Σ_k K[centre+k]·cos(k·α)` (α the angle a sample step subtends).
@@ -23,7 +23,7 @@ pub enum Kernel {
     Pascal,
     /// The Hann window without its zero end points, normalised (the reference's default).
     Hanning,
-    /// A normal density cut to its central `rho` mass (the reference uses 0.95; DESIGN 0.99).
+    /// A normal density cut to its central `rho` mass (the reference uses 0.95; ours 0.99).
     Normal {
         /// Mass of the normal density covered by the kernel, in (0, 1).
         rho: f64,
@@ -46,7 +46,7 @@ impl FromStr for Kernel {
     }
 }
 
-/// ρ of the normal kernel when none is given (DESIGN 5.1).
+/// ρ of the normal kernel when none is given.
 pub const NORMAL_RHO: f64 = 0.99;
 
 /// What happens at the ends of the path.

@@ -1,4 +1,4 @@
-//! The stereo rig of a clip (DESIGN section 3.2) and its geometry: projection of 3D points into
+//! The stereo rig of a clip (README, "Input formats") and its geometry: projection of 3D points into
 //! the rectified pair, and triangulation of a matched pair of image points back to the world.
 //!
 //! Frames: the left camera as in OpenCV (x right, y down, z along the optical axis), metres;
@@ -344,12 +344,12 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    const DESIGN_RIG: &str = r#"{"fps": 30.0, "width": 800, "height": 800, "focal_px": 692.8,
+    const EXAMPLE_RIG: &str = r#"{"fps": 30.0, "width": 800, "height": 800, "focal_px": 692.8,
         "cx": 399.5, "cy": 399.5, "baseline_m": 3.0,
         "left_to_world": {"rotation": [[1,0,0],[0,-1,0],[0,0,-1]], "translation": [0.0, 0.0, 3.0]}}"#;
 
     fn rig() -> Rig {
-        Rig::from_json(DESIGN_RIG.as_bytes()).unwrap()
+        Rig::from_json(EXAMPLE_RIG.as_bytes()).unwrap()
     }
 
     /// A rotation from three angles (radians), about z, then y, then x.
@@ -373,28 +373,28 @@ mod tests {
     fn bad_rigs_name_the_field() {
         let cases = [
             (
-                DESIGN_RIG.replace("\"focal_px\": 692.8", "\"focal_px\": -1"),
+                EXAMPLE_RIG.replace("\"focal_px\": 692.8", "\"focal_px\": -1"),
                 "focal_px",
             ),
             (
-                DESIGN_RIG.replace("\"baseline_m\": 3.0", "\"baseline_m\": 0"),
+                EXAMPLE_RIG.replace("\"baseline_m\": 3.0", "\"baseline_m\": 0"),
                 "baseline_m",
             ),
-            (DESIGN_RIG.replace("\"fps\": 30.0", "\"fps\": 0"), "fps"),
+            (EXAMPLE_RIG.replace("\"fps\": 30.0", "\"fps\": 0"), "fps"),
             (
-                DESIGN_RIG.replace("\"width\": 800", "\"width\": 0"),
+                EXAMPLE_RIG.replace("\"width\": 800", "\"width\": 0"),
                 "width",
             ),
             (
-                DESIGN_RIG.replace("[0,-1,0]", "[0,-2,0]"),
+                EXAMPLE_RIG.replace("[0,-1,0]", "[0,-2,0]"),
                 "left_to_world.rotation",
             ),
             (
-                DESIGN_RIG.replace("[0,0,-1]]", "[0,0,1]]"),
+                EXAMPLE_RIG.replace("[0,0,-1]]", "[0,0,1]]"),
                 "left_to_world.rotation",
             ),
-            (DESIGN_RIG.replace("\"cx\": 399.5,", ""), "cx"),
-            (DESIGN_RIG.replace("\"fps\"", "\"fsp\""), "fsp"),
+            (EXAMPLE_RIG.replace("\"cx\": 399.5,", ""), "cx"),
+            (EXAMPLE_RIG.replace("\"fps\"", "\"fsp\""), "fsp"),
             ("{".to_string(), "EOF"),
         ];
         for (json, needle) in cases {

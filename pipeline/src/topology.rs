@@ -7,7 +7,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Deserializer, Serialize};
 
-/// The logical communication topologies the analysis distinguishes (DESIGN section 5).
+/// The logical communication topologies the analysis distinguishes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Topology {
@@ -201,7 +201,7 @@ impl Adjacency {
     }
 }
 
-/// The exact structural class of a known graph, by the definitions of DESIGN section 5:
+/// The exact structural class of a known graph, by the definitions of the templates:
 /// - `line`: a connected tree with no node of degree above 2 (a chain);
 /// - `star`: a connected tree with exactly one node of degree above 2 (hub-and-spoke, or a hub
 ///   with arms of any length);

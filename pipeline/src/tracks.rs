@@ -1,4 +1,4 @@
-//! Track streams (DESIGN section 3.1): CSV or NDJSON bytes to [`TrackInput`], and back.
+//! Track streams: CSV or NDJSON bytes to [`TrackInput`], and back.
 //!
 //! A row is one observation `t, id, x, y, z`: time in seconds, a drone label, a position in
 //! metres in a world frame with z up. CSV needs a header row naming the columns, in any order;

@@ -1,4 +1,4 @@
-//! Ground truth, `truth.json` (DESIGN section 3.3): the communication graph, the turn times and,
+//! Ground truth, `truth.json`: the communication graph, the turn times and,
 //! optionally, the topology over time.
 //!
 //! ```json

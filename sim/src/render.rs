@@ -1,5 +1,5 @@
 //! Stereo clips of a simulated flight: what a rectified camera pair looking down at the swarm
-//! would record, written as the clip archive of DESIGN section 3.2.
+//! would record, written as a stereo clip archive.
 //!
 //! The scene: a textured static ground (value noise over three scales and a paving pattern,
 //! a function of the world position, so both cameras see the same ground with the right
