@@ -435,7 +435,7 @@ const CLOSURE_BASIS: &str = "inferred: ring closure";
 /// it carried first as its support; then, where that graph is a path, decides the ring's
 /// closing link.
 fn weigh_links(graph: &mut CommGraph, episodes: &[Episode]) {
-    let cascades = Cascades::new(episodes, &graph.nodes, graph.model);
+    let mut cascades = Cascades::new(episodes, &graph.nodes, graph.model);
     if cascades.len() == 0 {
         return;
     }
@@ -455,6 +455,7 @@ fn weigh_links(graph: &mut CommGraph, episodes: &[Episode]) {
             ))
         })
         .collect();
+    cascades.impute_missed(&start);
     let found = cascades.search(&start);
     let links: Vec<(usize, usize)> = found.iter().map(|f| f.0).collect();
     let carried = cascades.carried(&links);

@@ -27,10 +27,18 @@
 //! sibling that turned a whole hop before is no neighbour, and a tree's uncle is told apart
 //! from a mesh's second parent: the uncle's link would often have been first).
 //!
+//! A drone that did not turn in an episode although a neighbour did was missed by the turn
+//! detector (flooding reaches every neighbour): its turn enters as the interval the flood
+//! allows ([`Cascades::impute_missed`]), so a missed parent does not hand its followers to an
+//! uncle or a sibling that happens to fit.
+//!
 //! ## The search
-//! Each link is a parameter with a prior: a swarm's graph is sparse and connected, so a link
-//! between two given drones has the prior probability `p = LINK_DEGREE / (n − 1)`, a mean
-//! degree of [`LINK_DEGREE`]. Starting from the links that carried turns (those
+//! Each link is a parameter with a prior: a swarm's graph is sparse and connected. Of the
+//! `LINK_DEGREE · n / 2` links a mean degree of [`LINK_DEGREE`] gives, `n − 1` connect the
+//! drones (the turns say which); the rest are spread over the other pairs, so a link beyond
+//! those has the prior probability `p = max(1, LINK_DEGREE · n / 2 − (n − 1)) / (n(n − 1)/2 −
+//! (n − 1))` (0.12 for 9 drones, 0.02 for 30): a tree's uncle that fits a few lags by chance
+//! is not worth a link. Starting from the links that carried turns (those
 //! [`crate::graph`] attributed), links are removed (and put back) one at a time, best
 //! log-posterior gain first, while a change gains: a link that only ever explained a lag that
 //! another neighbour explains as well, or whose messages would have arrived long before its
@@ -76,6 +84,8 @@ struct Turn {
     node: usize,
     lo: f64,
     hi: f64,
+    /// `false` for a turn the detector missed, put in where the flood says it must lie.
+    seen: bool,
 }
 
 impl Turn {
@@ -119,6 +129,7 @@ impl Cascades {
                         node: *index.get(t.drone.as_str())?,
                         lo: t.t_min(),
                         hi: t.t_max(),
+                        seen: true,
                     })
                 })
                 .collect();
@@ -135,6 +146,69 @@ impl Cascades {
             unseen: model.unseen(),
             episodes: eps,
             at,
+        }
+    }
+
+    /// Puts in the turns the detector missed. Under flooding a drone turns once a neighbour
+    /// has, so a drone absent from an episode in which one of its neighbours in `links` turned
+    /// did turn, unseen: no later than the longest delay after its earliest such neighbour,
+    /// and no earlier than the shortest delay after the manoeuvre's first seen turn (or, when
+    /// a neighbour of that first turner is missing too, so that the manoeuvre may have begun
+    /// unseen, the longest delay before it). Such a turn is an interval, as a hidden one is:
+    /// it explains its followers instead of handing them to whichever other drone fits, and
+    /// its own time is no evidence.
+    pub(crate) fn impute_missed(&mut self, links: &[(usize, usize)]) {
+        let mut adj: Vec<Vec<usize>> = vec![Vec::new(); self.n];
+        for &(a, b) in links {
+            if a < self.n && b < self.n && a != b {
+                adj[a].push(b);
+                adj[b].push(a);
+            }
+        }
+        for (turns, pos) in self.episodes.iter_mut().zip(&mut self.at) {
+            let mut added = Vec::new();
+            // When a neighbour of the first seen turner is missing, the manoeuvre may have
+            // started with a turn nobody saw, up to a hop before the first one seen.
+            let first = turns[0];
+            let lead_missed = adj[first.node].iter().any(|&w| pos[w] == usize::MAX);
+            let earliest_start = if lead_missed {
+                first.lo - self.model.hi
+            } else {
+                first.lo + self.model.lo
+            };
+            for u in 0..self.n {
+                if pos[u] != usize::MAX {
+                    continue;
+                }
+                let earliest = adj[u]
+                    .iter()
+                    .filter_map(|&w| turns.get(pos[w]))
+                    .filter(|t| t.seen)
+                    .min_by(|x, y| x.lo.total_cmp(&y.lo));
+                if let Some(w) = earliest {
+                    // No earlier than the manoeuvre's start allows, and at most one hop after
+                    // its earliest neighbour.
+                    let hi = w.hi + self.model.hi;
+                    let lo = earliest_start;
+                    added.push(Turn {
+                        node: u,
+                        lo: lo.min(hi),
+                        hi,
+                        seen: false,
+                    });
+                }
+            }
+            if added.is_empty() {
+                continue;
+            }
+            // The first seen turn stays first: it is the one whose time nobody explains.
+            turns.extend(added);
+            turns[1..].sort_by(|x, y| x.mid().total_cmp(&y.mid()));
+            debug_assert_eq!(turns[0].node, first.node);
+            pos.iter_mut().for_each(|p| *p = usize::MAX);
+            for (k, t) in turns.iter().enumerate() {
+                pos[t.node] = k;
+            }
         }
     }
 
@@ -163,9 +237,14 @@ impl Cascades {
         self.episodes.len()
     }
 
-    /// The prior log-odds of one link.
+    /// The prior log-odds of one link beyond the ones that connect the swarm: of the
+    /// `LINK_DEGREE · n / 2` links the prior expects, `n − 1` connect the drones (and the turns
+    /// say which); the rest, at least one, are spread over the other pairs.
     pub(crate) fn link_log_odds(&self) -> f64 {
-        let p = (LINK_DEGREE / (self.n.max(2) - 1) as f64).clamp(1e-6, 0.5);
+        let n = self.n.max(3) as f64;
+        let extra = (LINK_DEGREE * n / 2.0 - (n - 1.0)).max(1.0);
+        let pairs = n * (n - 1.0) / 2.0 - (n - 1.0);
+        let p = (extra / pairs).clamp(1e-6, 0.5);
         (p / (1.0 - p)).ln()
     }
 
@@ -184,6 +263,9 @@ impl Cascades {
             return 0.0;
         }
         let me = self.episodes[e][k];
+        if !me.seen {
+            return 0.0;
+        }
         // (density of being first, ln survival) of every neighbour that turned early enough
         // to matter.
         let mut parts: Vec<(f64, f64)> = Vec::new();
@@ -254,7 +336,11 @@ impl Cascades {
             if i == usize::MAX || j == usize::MAX {
                 continue;
             }
-            sum += self.episodes[e][j].mid() - self.episodes[e][i].mid();
+            let (x, y) = (self.episodes[e][i], self.episodes[e][j]);
+            if !(x.seen && y.seen) {
+                continue;
+            }
+            sum += y.mid() - x.mid();
             count += 1;
         }
         (count, if count > 0 { sum / count as f64 } else { 0.0 })
@@ -417,7 +503,7 @@ impl Cascades {
         }
         let mut out: HashMap<(usize, usize), Carried> = HashMap::new();
         for (e, turns) in self.episodes.iter().enumerate() {
-            for me in turns.iter().skip(1) {
+            for me in turns.iter().skip(1).filter(|t| t.seen) {
                 let v = me.node;
                 let best = adj[v]
                     .iter()
@@ -439,5 +525,77 @@ impl Cascades {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::turns::TurnEvent;
+
+    /// A star with four arms (hub 0, arms 1–4, arm `i`'s tip `i + 4`) led from its hub, with
+    /// delays uniform in [0.7, 1.3] s from a fixed pseudo-random sequence; arm 1's turn is not
+    /// seen in the episodes of `missed`.
+    fn star_with_arms(episodes: usize, missed: &[usize]) -> (Vec<Episode>, Vec<String>) {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut delay = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            0.7 + 0.6 * ((state >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        let nodes: Vec<String> = (0..9).map(|i| i.to_string()).collect();
+        let mut out = Vec::new();
+        for e in 0..episodes {
+            let t0 = 20.0 * e as f64;
+            let mut times = [t0; 9];
+            for arm in 1..=4 {
+                times[arm] = t0 + delay();
+                times[arm + 4] = times[arm] + delay();
+            }
+            let mut turns: Vec<TurnEvent> = (0..9)
+                .filter(|&d| !(d == 1 && missed.contains(&e)))
+                .map(|d| TurnEvent::seen(&nodes[d], times[d]))
+                .collect();
+            turns.sort_by(|a, b| a.t.total_cmp(&b.t));
+            out.push(Episode { turns });
+        }
+        (out, nodes)
+    }
+
+    #[test]
+    fn a_missed_parent_turn_does_not_make_an_uncle_a_link() {
+        let model = DelayModel {
+            lo: 0.7,
+            hi: 1.3,
+            blur: 0.05,
+        };
+        let (episodes, nodes) = star_with_arms(24, &[2, 5, 9, 14]);
+        let truth: Vec<(usize, usize)> = (1..=4).flat_map(|a| [(0, a), (a, a + 4)]).collect();
+        // The uncle: arm 2 to arm 1's tip, which it explains whenever arm 1's turn is missed.
+        let uncle = (2, 5);
+        let mut start = truth.clone();
+        start.push(uncle);
+
+        let without = Cascades::new(&episodes, &nodes, model);
+        let kept: Vec<(usize, usize)> = without.search(&start).iter().map(|l| l.0).collect();
+        assert!(
+            kept.contains(&uncle),
+            "without the missed turns put in, the uncle explains them: {kept:?}"
+        );
+
+        let mut with = Cascades::new(&episodes, &nodes, model);
+        with.impute_missed(&start);
+        let found = with.search(&start);
+        let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
+        assert!(!kept.contains(&uncle), "the uncle stays: {found:?}");
+        for link in &truth {
+            assert!(kept.contains(link), "{link:?} is lost: {found:?}");
+        }
+        // The missed turns are no evidence of their own, and the link to the drone whose turn
+        // was missed still carries every manoeuvre it was seen in.
+        let carried = with.carried(&kept);
+        assert_eq!(carried[&(1, 5)].count, 24);
+        assert_eq!(carried[&(0, 1)].count, 20);
     }
 }

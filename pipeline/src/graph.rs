@@ -649,41 +649,63 @@ fn learn_parent_weights(
     n: usize,
 ) {
     let cell = |p: usize, c: usize| p * n + c;
-    let mut counts = vec![0.0f64; (n + 1) * n];
+    // The turns as flat arrays, built once: per turn its "unseen" cell and the range of its
+    // candidates; per candidate its (parent, child) cell and delay density.
+    let mut turns: Vec<(usize, usize, usize)> = Vec::new();
+    let mut cells: Vec<usize> = Vec::new();
+    let mut dens: Vec<f64> = Vec::new();
     let mut totals = vec![0.0f64; n];
-    for _ in 0..INNER_ITERATIONS {
-        counts.iter_mut().for_each(|x| *x = 0.0);
-        totals.iter_mut().for_each(|x| *x = 0.0);
-        for (e, ep_c) in candidates.iter().enumerate() {
-            for (k, cs) in ep_c.iter().enumerate().skip(1) {
-                let Some(c) = ids[e][k] else { continue };
-                let nw = null * theta[cell(n, c)];
-                let z: f64 = nw
-                    + cs.iter()
-                        .filter_map(|&(j, d)| ids[e][j].map(|p| d * theta[cell(p, c)]))
-                        .sum::<f64>();
-                for &(j, d) in cs {
-                    if let Some(p) = ids[e][j] {
-                        counts[cell(p, c)] += d * theta[cell(p, c)] / z;
-                    }
+    for (e, ep_c) in candidates.iter().enumerate() {
+        for (k, cs) in ep_c.iter().enumerate().skip(1) {
+            let Some(c) = ids[e][k] else { continue };
+            let start = cells.len();
+            for &(j, d) in cs {
+                if let Some(p) = ids[e][j] {
+                    cells.push(cell(p, c));
+                    dens.push(d);
                 }
-                counts[cell(n, c)] += nw / z;
-                totals[c] += 1.0;
             }
+            turns.push((cell(n, c), start, cells.len()));
+            totals[c] += 1.0;
+        }
+    }
+    // The cells the prior allows, with their pseudo-counts and normalisers.
+    let active: Vec<(usize, f64, f64)> = (0..=n)
+        .flat_map(|p| (0..n).map(move |c| (p, c)))
+        .filter_map(|(p, c)| {
+            let i = cell(p, c);
+            if prior.near_count[i] == 0.0 {
+                return None;
+            }
+            let (alpha, kinds) = (prior.alpha, prior.kinds[c]);
+            let pseudo = alpha * kinds * prior.near[i] / prior.near_total[c].max(1e-9);
+            Some((i, pseudo, kinds / (totals[c] + alpha * kinds)))
+        })
+        .collect();
+    let mut counts = vec![0.0f64; (n + 1) * n];
+    for _ in 0..INNER_ITERATIONS {
+        for &(i, _, _) in &active {
+            counts[i] = 0.0;
+        }
+        for &(null_cell, start, end) in &turns {
+            let nw = null * theta[null_cell];
+            let z: f64 = nw
+                + cells[start..end]
+                    .iter()
+                    .zip(&dens[start..end])
+                    .map(|(&i, &d)| d * theta[i])
+                    .sum::<f64>();
+            let scale = 1.0 / z;
+            for (&i, &d) in cells[start..end].iter().zip(&dens[start..end]) {
+                counts[i] += d * theta[i] * scale;
+            }
+            counts[null_cell] += nw * scale;
         }
         let mut change = 0.0f64;
-        for p in 0..=n {
-            for (c, &total) in totals.iter().enumerate() {
-                let i = cell(p, c);
-                if prior.near_count[i] == 0.0 {
-                    continue;
-                }
-                let (alpha, kinds) = (prior.alpha, prior.kinds[c]);
-                let pseudo = alpha * kinds * prior.near[i] / prior.near_total[c].max(1e-9);
-                let next = (counts[i] + pseudo) / (total + alpha * kinds) * kinds;
-                change = change.max((next - theta[i]).abs());
-                theta[i] = next;
-            }
+        for &(i, pseudo, norm) in &active {
+            let next = (counts[i] + pseudo) * norm;
+            change = change.max((next - theta[i]).abs());
+            theta[i] = next;
         }
         if change < 1e-6 {
             break;
