@@ -12,7 +12,9 @@ use std::sync::atomic::AtomicBool;
 use clap::Args;
 use swarmtopo_pipeline::evaluate::evaluate;
 use swarmtopo_pipeline::{Params, Topology, TrackInput, analyze};
-use swarmtopo_sim::{DelaySpec, InitiatorSpec, SimConfig, TopologyChange, TopologySpec, simulate};
+use swarmtopo_sim::{
+    DelaySpec, FormationSpec, InitiatorSpec, SimConfig, TopologyChange, TopologySpec, simulate,
+};
 
 /// Settings of `swarmtopo experiments`.
 #[derive(Debug, Clone, Args)]
@@ -51,6 +53,16 @@ struct Row {
 }
 
 const MIXED: [TopologySpec; 6] = TopologySpec::GENERATED;
+
+/// The topologies whose shape does not depend on the formation's (a star's arms are sectors
+/// around its hub, which a row or a circle does not have).
+const SHAPES: [TopologySpec; 5] = [
+    TopologySpec::Star,
+    TopologySpec::Ring,
+    TopologySpec::Mesh,
+    TopologySpec::Tree,
+    TopologySpec::Line,
+];
 
 fn mixed(seed: u64, drones: usize) -> TopologySpec {
     let t = MIXED[(seed as usize) % MIXED.len()].clone();
@@ -296,6 +308,52 @@ fn rows(duration: f64) -> Vec<Row> {
             ..base(s)
         }),
     });
+    // One leader in formations that are not the paper's, graphs that do not follow distance,
+    // and larger swarms ("one leader": the drone in the central slot starts every manoeuvre).
+    for (name, formation, geometric, n) in [
+        ("one leader, grid, mixed", FormationSpec::Grid, true, 9usize),
+        ("one leader, circle, mixed", FormationSpec::Circle, true, 9),
+        ("one leader, row, mixed", FormationSpec::Row, true, 9),
+        ("one leader, V, mixed", FormationSpec::Vee, true, 9),
+        (
+            "one leader, random positions, mixed",
+            FormationSpec::Random,
+            true,
+            9,
+        ),
+        (
+            "one leader, links that do not follow distance, mixed",
+            FormationSpec::Random,
+            false,
+            9,
+        ),
+        (
+            "one leader, 20 drones, random positions, mixed",
+            FormationSpec::Random,
+            true,
+            20,
+        ),
+        (
+            "one leader, 50 drones, random positions, mixed",
+            FormationSpec::Random,
+            true,
+            50,
+        ),
+    ] {
+        rows.push(Row {
+            name,
+            paper: "-",
+            target: true,
+            config: Box::new(move |s| SimConfig {
+                topology: SHAPES[(s as usize) % SHAPES.len()].clone(),
+                drones: n,
+                formation,
+                geometric,
+                initiator: InitiatorSpec::Central,
+                ..base(s)
+            }),
+        });
+    }
     rows.push(Row {
         name: "noise 5 cm, mixed",
         paper: "-",

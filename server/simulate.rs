@@ -9,8 +9,8 @@ use swarmtopo_pipeline::tracks::{
     detections_to_csv, detections_to_ndjson, tracks_to_csv, tracks_to_ndjson,
 };
 use swarmtopo_sim::{
-    DelaySpec, FrameFormat, InitiatorSpec, RenderConfig, SimConfig, SimRun, TopologyChange,
-    TopologySpec, parse_edge_list, render_clip, simulate,
+    DelaySpec, FormationSpec, FrameFormat, InitiatorSpec, RenderConfig, SimConfig, SimRun,
+    TopologyChange, TopologySpec, parse_edge_list, render_clip, simulate,
 };
 
 /// Settings of `swarmtopo simulate`. The defaults are [`SimConfig::default`]'s.
@@ -82,6 +82,14 @@ pub struct SimulateArgs {
     /// times this.
     #[arg(long, default_value_t = 0.5)]
     pub spacing: f64,
+    /// Formation: paper (the paper's offsets for 9 drones, a grid otherwise), grid, circle, row,
+    /// v or random.
+    #[arg(long, default_value = "paper")]
+    pub formation: String,
+    /// Deal the formation's slots out at random once the graph is built, so that links join
+    /// drones anywhere in the formation instead of near ones.
+    #[arg(long)]
+    pub non_geometric: bool,
     /// Communication range of the mesh, metres [default: the smallest range giving every drone
     /// two disjoint routes, plus 5 %].
     #[arg(long)]
@@ -219,6 +227,15 @@ impl SimulateArgs {
             }),
             _ => None,
         };
+        let formation = FormationSpec::ALL
+            .into_iter()
+            .find(|f| f.name() == self.formation)
+            .ok_or_else(|| {
+                anyhow::anyhow!(
+                    "unknown formation {:?}: expected paper, grid, circle, row, v or random",
+                    self.formation
+                )
+            })?;
         let initiator = match self.initiator.as_str() {
             "auto" => InitiatorSpec::Auto,
             "random" => InitiatorSpec::Random,
@@ -236,6 +253,8 @@ impl SimulateArgs {
                 self.rate
             },
             spacing_m: self.spacing,
+            formation,
+            geometric: !self.non_geometric,
             speed_mps: self
                 .speed
                 .unwrap_or(if self.render.is_some() { 0.3 } else { 0.5 }),

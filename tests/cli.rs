@@ -171,6 +171,46 @@ fn simulate_honours_every_option() {
     assert_eq!(truth.segments.len(), 2);
     assert_eq!(truth.segments[1].topology.as_str(), "line");
 
+    // A row formation, with links that follow it and with links that do not: where each drone
+    // starts, and how far its links reach.
+    let start_and_links = |name: &str, extra: &[&str]| {
+        let mut args = vec!["--topology", "line", "--formation", "row", "--seed", "3"];
+        args.extend_from_slice(extra);
+        let (tracks, truth) = simulate_ok(&tmp.path().join(name), &args);
+        let TrackInput::Labeled(t) = tracks else {
+            panic!("labeled")
+        };
+        let start: std::collections::HashMap<String, [f64; 2]> = t
+            .tracks
+            .iter()
+            .map(|tr| (tr.id.clone(), [tr.points[0].x, tr.points[0].y]))
+            .collect();
+        let reach: f64 = truth
+            .edges
+            .iter()
+            .map(|e| {
+                let (a, b) = (start[e.0.as_str()], start[e.1.as_str()]);
+                (a[0] - b[0]).hypot(a[1] - b[1])
+            })
+            .sum::<f64>()
+            / truth.edges.len() as f64;
+        (start, reach)
+    };
+    let (start, near) = start_and_links("row", &[]);
+    let ys: Vec<f64> = start.values().map(|p| p[1]).collect();
+    let spread =
+        ys.iter().cloned().fold(f64::MIN, f64::max) - ys.iter().cloned().fold(f64::MAX, f64::min);
+    assert!(spread < 0.2, "a row is one line across: {spread} m");
+    assert!(
+        near < 1.0,
+        "a line along a row joins neighbours: {near} m on average"
+    );
+    let (_, far) = start_and_links("row-shuffled", &["--non-geometric"]);
+    assert!(
+        far > 1.5 * near,
+        "dealt-out slots: {far} m against {near} m"
+    );
+
     let edges = tmp.path().join("edges.txt");
     std::fs::write(&edges, "# a little tree\n1,2\n1,3\n2,4\n2,5\n3,6\n3,7\n").unwrap();
     let spec = format!("edges:{}", edges.display());
@@ -218,6 +258,7 @@ fn bad_settings_fail_with_a_clear_message() {
     );
     let cases: &[(&[&str], &str)] = &[
         (&["--topology", "blob"], "unknown topology \"blob\""),
+        (&["--formation", "hexagon"], "unknown formation \"hexagon\""),
         (&["--drones", "2"], "drones = 2: must be between 3 and 200"),
         (
             &["--topology", "tree", "--drones", "5"],
@@ -278,6 +319,8 @@ fn help_documents_every_option() {
         "--wiggle",
         "--minor-turns",
         "--spacing",
+        "--formation",
+        "--non-geometric",
         "--range",
         "--branching",
         "--arms",

@@ -60,6 +60,47 @@ impl TopologySpec {
     }
 }
 
+/// Where the drones fly relative to each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FormationSpec {
+    /// The paper's offsets for 9 drones (a centre and two squares), a square grid otherwise.
+    Paper,
+    /// A square grid filled outward from the centre.
+    Grid,
+    /// Evenly round a circle.
+    Circle,
+    /// A straight row.
+    Row,
+    /// A V: an apex and two arms at 35° either side of the direction it points.
+    Vee,
+    /// Random positions in a square, no two closer than 0.8 grid spacings.
+    Random,
+}
+
+impl FormationSpec {
+    /// Every formation.
+    pub const ALL: [FormationSpec; 6] = [
+        FormationSpec::Paper,
+        FormationSpec::Grid,
+        FormationSpec::Circle,
+        FormationSpec::Row,
+        FormationSpec::Vee,
+        FormationSpec::Random,
+    ];
+
+    /// The name used on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            FormationSpec::Paper => "paper",
+            FormationSpec::Grid => "grid",
+            FormationSpec::Circle => "circle",
+            FormationSpec::Row => "row",
+            FormationSpec::Vee => "v",
+            FormationSpec::Random => "random",
+        }
+    }
+}
+
 /// Who starts each manoeuvre.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum InitiatorSpec {
@@ -106,9 +147,15 @@ pub struct SimConfig {
     pub duration_s: f64,
     /// Sampling rate of the output, hertz.
     pub rate_hz: f64,
-    /// Formation scale, metres: the paper's inner offset (0.5 m); for other sizes than 9, the
-    /// grid spacing is 1.4 times this.
+    /// Formation scale, metres: the paper's inner offset (0.5 m); in every other formation the
+    /// spacing of neighbouring drones is 1.4 times this.
     pub spacing_m: f64,
+    /// Where the drones fly relative to each other.
+    pub formation: FormationSpec,
+    /// Whether the graph follows the formation (links between near drones, as the builders make
+    /// them); `false` places the drones at shuffled slots, so that links join drones anywhere in
+    /// the formation.
+    pub geometric: bool,
     /// Cruise speed, metres per second.
     pub speed_mps: f64,
     /// Standard deviation of the slow speed variation, as a fraction of the cruise speed.
@@ -168,6 +215,8 @@ impl Default for SimConfig {
             duration_s: 300.0,
             rate_hz: 30.0,
             spacing_m: 0.5,
+            formation: FormationSpec::Paper,
+            geometric: true,
             speed_mps: 0.5,
             speed_variation: 0.1,
             wiggle_deg: 4.0,

@@ -14,7 +14,7 @@ use swarmtopo_pipeline::truth::{Occlusion, Truth, TruthSegment, TruthTurn};
 use swarmtopo_pipeline::{Detections, Topology, Track, TrackInput, TrackPoint, Tracks};
 
 use crate::config::{InitiatorSpec, SimConfig, SimError, TopologySpec};
-use crate::formation::slots;
+use crate::formation::{flight_slots, formation_slots};
 use crate::graphs::{self, Links};
 use crate::rng::{Rand, Stream};
 
@@ -111,9 +111,12 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimRun, SimError> {
     let mut layout_rng = Rand::new(cfg.seed, Stream::Layout);
     let (labels, first) = initial_phase(cfg, &mut layout_rng)?;
     let n = labels.len();
-    let offsets = slots(n, cfg.spacing_m);
+    // The graphs are built over the formation's slots; the drones fly at `offsets`, the same
+    // slots or, for a graph that does not follow the formation, dealt out at random.
+    let layout = formation_slots(cfg.formation, n, cfg.spacing_m, cfg.seed);
+    let offsets = flight_slots(&layout, cfg.geometric, cfg.seed);
     let second = match &cfg.change {
-        Some(change) => Some(later_phase(cfg, &change.to, &labels, &offsets)?),
+        Some(change) => Some(later_phase(cfg, &change.to, &labels, &layout)?),
         None => None,
     };
     let fixed_initiator = match &cfg.initiator {
@@ -366,7 +369,7 @@ fn initial_phase(cfg: &SimConfig, rng: &mut Rand) -> Result<(Vec<String>, Phase)
         spec => {
             let mut labels: Vec<String> = (1..=cfg.drones).map(|i| i.to_string()).collect();
             rng.shuffle(&mut labels);
-            let offsets = slots(cfg.drones, cfg.spacing_m);
+            let offsets = formation_slots(cfg.formation, cfg.drones, cfg.spacing_m, cfg.seed);
             let links = graphs::build(
                 spec,
                 &offsets,

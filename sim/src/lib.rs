@@ -15,7 +15,9 @@ pub mod graphs;
 pub mod render;
 pub mod rng;
 
-pub use config::{DelaySpec, InitiatorSpec, SimConfig, SimError, TopologyChange, TopologySpec};
+pub use config::{
+    DelaySpec, FormationSpec, InitiatorSpec, SimConfig, SimError, TopologyChange, TopologySpec,
+};
 pub use flight::{Hop, SimRun, simulate};
 pub use graphs::{EdgeListError, parse_edge_list};
 pub use render::{FrameFormat, RenderConfig, RenderError, RenderSummary, render_clip};

@@ -19,6 +19,10 @@ pub enum Stream {
     Occlusion = 5,
     /// Row order of unlabeled output.
     Shuffle = 6,
+    /// Random formations.
+    Formation = 7,
+    /// Slots dealt out to the drones of a graph that does not follow the formation.
+    Slots = 8,
 }
 
 /// A random source for one concern of one seeded run.
