@@ -375,6 +375,9 @@ struct Outcome {
     truth: Option<Topology>,
     found: Topology,
     confidence: f64,
+    /// Whether the likeliest template (the one the confidence belongs to, named or, below τ,
+    /// not) is the truth.
+    best_right: bool,
     precision: f64,
     f1: f64,
     turn_p: f64,
@@ -399,6 +402,12 @@ fn run_one(cfg: &SimConfig, params: &Params) -> anyhow::Result<Outcome> {
         truth: ev.segments.is_none().then_some(ev.truth_topology),
         found: report.verdict.topology,
         confidence: report.verdict.confidence,
+        best_right: report
+            .verdict
+            .scores
+            .iter()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .is_some_and(|(t, _)| *t == ev.truth_topology),
         precision: ev.edges.precision,
         f1: ev.edges.f1,
         turn_p: ev.turns.precision,
@@ -699,8 +708,10 @@ fn confusion_table(runs: &[&Outcome]) -> String {
     out
 }
 
-/// Share of right verdicts per confidence bin, against the bin's mean confidence, and the
-/// expected calibration error (the bins' gaps weighed by their runs).
+/// How often the likeliest template is the truth, per bin of its confidence, against the bin's
+/// mean confidence, and the expected calibration error (the bins' gaps weighed by their runs).
+/// Below τ the verdict is `unknown`, but the confidence still belongs to the likeliest
+/// template, and that is what it must mean.
 fn calibration_table(runs: &[&Outcome]) -> String {
     use std::fmt::Write as _;
     let judged: Vec<&&Outcome> = runs.iter().filter(|o| o.truth.is_some()).collect();
@@ -717,7 +728,7 @@ fn calibration_table(runs: &[&Outcome]) -> String {
             continue;
         }
         let conf = bin.iter().map(|o| o.confidence).sum::<f64>() / bin.len() as f64;
-        let right = bin.iter().map(|o| o.verdict).sum::<f64>() / bin.len() as f64;
+        let right = bin.iter().filter(|o| o.best_right).count() as f64 / bin.len() as f64;
         ece += (conf - right).abs() * bin.len() as f64;
         let _ = writeln!(
             out,
