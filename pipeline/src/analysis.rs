@@ -315,6 +315,9 @@ fn with_correlation(mut graph: CommGraph, tracks: &[Resampled]) -> CommGraph {
     graph
 }
 
+/// Second parents are sought only where the shortest per-hop delay is this many turn-time
+/// spreads from zero: the three spreads past which a lag is as unlikely as an unseen parent.
+const SECOND_PARENT_SDS: f64 = 3.0;
 /// A per-hop delay below this many turn-time spreads (`min_delay_sd_s`) cannot be resolved.
 const RESOLUTION_SDS: f64 = 1.5;
 /// Share of episodes with one initiator above which the flight counts as single-initiator.
@@ -422,7 +425,12 @@ pub fn infer(
     params: &Params,
 ) -> (CommGraph, Verdict) {
     let mut graph = graph_from_episodes(episodes, drones, positions, params);
-    weigh_links(&mut graph, episodes);
+    weigh_links(
+        &mut graph,
+        episodes,
+        params.edge_min_rate,
+        params.edge_min_support,
+    );
     let verdict = verdict_of(&graph, episodes, params);
     (graph, verdict)
 }
@@ -434,7 +442,7 @@ const CLOSURE_BASIS: &str = "inferred: ring closure";
 /// ([`crate::cascade`]): each link weighed by its posterior probability, with the manoeuvres
 /// it carried first as its support; then, where that graph is a path, decides the ring's
 /// closing link.
-fn weigh_links(graph: &mut CommGraph, episodes: &[Episode]) {
+fn weigh_links(graph: &mut CommGraph, episodes: &[Episode], min_rate: f64, min_support: f64) {
     let mut cascades = Cascades::new(episodes, &graph.nodes, graph.model);
     if cascades.len() == 0 {
         return;
@@ -456,7 +464,28 @@ fn weigh_links(graph: &mut CommGraph, episodes: &[Episode]) {
         })
         .collect();
     cascades.impute_missed(&start);
-    let found = cascades.search(&start);
+    // Second parents: a drone that hears from two earlier turners loses the count of wins to the
+    // one that is first more often, but the attribution still gives the other a share of its
+    // turns. A pair whose summed attribution reaches the share and the count that keep a
+    // carried link is put to the likelihood too.
+    // Only where a hop is told from two drones turning at once (its shortest lag
+    // [`SECOND_PARENT_SDS`] turn-time spreads from zero): otherwise a parent's sibling, an
+    // uncle, fits as well as a second parent.
+    let resolved = graph.model.lo >= SECOND_PARENT_SDS * graph.model.blur;
+    let mut extra: Vec<(usize, usize)> = graph
+        .pair_support
+        .iter()
+        .filter(|_| resolved)
+        .filter(|&(&(a, b), &mass)| {
+            mass >= min_support && {
+                let (together, _) = cascades.lead(a, b);
+                together > 0 && mass >= min_rate * together as f64
+            }
+        })
+        .map(|(&k, _)| k)
+        .collect();
+    extra.sort_unstable();
+    let found = cascades.search(&start, &extra);
     let links: Vec<(usize, usize)> = found.iter().map(|f| f.0).collect();
     let carried = cascades.carried(&links);
     let mut edges = Vec::new();

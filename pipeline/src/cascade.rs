@@ -39,17 +39,22 @@
 //! those has the prior probability `p = max(1, LINK_DEGREE · n / 2 − (n − 1)) / (n(n − 1)/2 −
 //! (n − 1))` (0.12 for 9 drones, 0.02 for 30): a tree's uncle that fits a few lags by chance
 //! is not worth a link. Starting from the links that carried turns (those
-//! [`crate::graph`] attributed), links are removed (and put back) one at a time, best
+//! [`crate::graph`] attributed), links are removed, added or put back one at a time, best
 //! log-posterior gain first, while a change gains: a link that only ever explained a lag that
 //! another neighbour explains as well, or whose messages would have arrived long before its
 //! drone turned, goes. Each kept link gets its posterior probability given the others,
 //! `σ(ΔlnL + ln(p / (1 − p)))`, as its weight.
 //!
-//! The search does not add links the attribution never found: with the delay law learned from
-//! the best-fitting lags, a second neighbour always explains the tail of the law a little
-//! better than one, so additions would turn every tree into a mesh (measured: a binary tree
-//! with a fixed root gained two uncles). Links that never carry a first arrival are decided
-//! by what the model predicts of their shape instead (below).
+//! The links it may add are second parents: pairs to which the attribution gave, summed over
+//! the manoeuvres, the share of turns that keeps a carried link, without their being the
+//! likeliest carrier often enough (a mesh drone that hears from two drones of the previous
+//! hop is first reached by each in turn, and the attribution's per-drone parent weights hand
+//! most wins to one). They are sought only where the shortest hop is three turn-time spreads
+//! long (`analysis::weigh_links`). A tree's uncle is refused by its survival evidence: in the manoeuvres
+//! where it turned well before the true parent, its message would have arrived first. The
+//! search does not try every pair: a sibling (two drones one hop from the same parent) turns
+//! within a jitter of the other, which timing cannot tell from a link, and the sparse prior
+//! keeps it out.
 //!
 //! ## Links that never carry a first arrival
 //! With one leader, a ring's closing link joins the two drones that turn last, at the same
@@ -346,10 +351,14 @@ impl Cascades {
         (count, if count > 0 { sum / count as f64 } else { 0.0 })
     }
 
-    /// The link search: from `start`, the links that carried turns, removes (or puts back) the
-    /// link of best log-posterior gain while one gains. Returns the links with each one's
-    /// posterior probability given the others.
-    pub(crate) fn search(&self, start: &[(usize, usize)]) -> Vec<((usize, usize), f64)> {
+    /// The link search: from `start`, the links that carried turns, toggles the link of best
+    /// log-posterior gain among those and `extra` (candidates not in the graph at first) while
+    /// one gains. Returns the links with each one's posterior probability given the others.
+    pub(crate) fn search(
+        &self,
+        start: &[(usize, usize)],
+        extra: &[(usize, usize)],
+    ) -> Vec<((usize, usize), f64)> {
         let n = self.n;
         let odds = self.link_log_odds();
         let mut adj: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); n];
@@ -361,6 +370,7 @@ impl Cascades {
         }
         let mut candidates: Vec<(usize, usize)> = start
             .iter()
+            .chain(extra)
             .filter(|&&(a, b)| a != b && a < n && b < n)
             .map(|&(a, b)| key(a, b))
             .collect();
@@ -533,17 +543,21 @@ mod tests {
     use super::*;
     use crate::turns::TurnEvent;
 
-    /// A star with four arms (hub 0, arms 1–4, arm `i`'s tip `i + 4`) led from its hub, with
-    /// delays uniform in [0.7, 1.3] s from a fixed pseudo-random sequence; arm 1's turn is not
-    /// seen in the episodes of `missed`.
-    fn star_with_arms(episodes: usize, missed: &[usize]) -> (Vec<Episode>, Vec<String>) {
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut delay = || {
+    /// Per-hop delays uniform in [0.7, 1.3] s from a fixed pseudo-random sequence.
+    fn delays(mut state: u64) -> impl FnMut() -> f64 {
+        move || {
             state = state
                 .wrapping_mul(6_364_136_223_846_793_005)
                 .wrapping_add(1_442_695_040_888_963_407);
             0.7 + 0.6 * ((state >> 11) as f64 / (1u64 << 53) as f64)
-        };
+        }
+    }
+
+    /// A star with four arms (hub 0, arms 1–4, arm `i`'s tip `i + 4`) led from its hub, with
+    /// delays uniform in [0.7, 1.3] s from a fixed pseudo-random sequence; arm 1's turn is not
+    /// seen in the episodes of `missed`.
+    fn star_with_arms(episodes: usize, missed: &[usize]) -> (Vec<Episode>, Vec<String>) {
+        let mut delay = delays(0x2545_f491_4f6c_dd1d);
         let nodes: Vec<String> = (0..9).map(|i| i.to_string()).collect();
         let mut out = Vec::new();
         for e in 0..episodes {
@@ -578,7 +592,7 @@ mod tests {
         start.push(uncle);
 
         let without = Cascades::new(&episodes, &nodes, model);
-        let kept: Vec<(usize, usize)> = without.search(&start).iter().map(|l| l.0).collect();
+        let kept: Vec<(usize, usize)> = without.search(&start, &[]).iter().map(|l| l.0).collect();
         assert!(
             kept.contains(&uncle),
             "without the missed turns put in, the uncle explains them: {kept:?}"
@@ -586,7 +600,7 @@ mod tests {
 
         let mut with = Cascades::new(&episodes, &nodes, model);
         with.impute_missed(&start);
-        let found = with.search(&start);
+        let found = with.search(&start, &[]);
         let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
         assert!(!kept.contains(&uncle), "the uncle stays: {found:?}");
         for link in &truth {
@@ -597,5 +611,45 @@ mod tests {
         let carried = with.carried(&kept);
         assert_eq!(carried[&(1, 5)].count, 24);
         assert_eq!(carried[&(0, 1)].count, 20);
+    }
+
+    #[test]
+    fn a_second_parent_is_added_and_an_uncle_is_not() {
+        // Leader 0; 1 and 2 hear from it; 3 hears from both 1 and 2 (a mesh's second parent),
+        // 4 from 1 only (2 is its uncle). Delays uniform in [0.7, 1.3] s per link and manoeuvre.
+        let mut delay = delays(0x9e37_79b9_7f4a_7c15);
+        let nodes: Vec<String> = (0..5).map(|i| i.to_string()).collect();
+        let mut episodes = Vec::new();
+        for e in 0..30 {
+            let t0 = 20.0 * e as f64;
+            let (t1, t2) = (t0 + delay(), t0 + delay());
+            let t3 = (t1 + delay()).min(t2 + delay());
+            let t4 = t1 + delay();
+            let mut turns: Vec<TurnEvent> = [t0, t1, t2, t3, t4]
+                .iter()
+                .enumerate()
+                .map(|(d, &t)| TurnEvent::seen(&nodes[d], t))
+                .collect();
+            turns.sort_by(|a, b| a.t.total_cmp(&b.t));
+            episodes.push(Episode { turns });
+        }
+        let model = DelayModel {
+            lo: 0.7,
+            hi: 1.3,
+            blur: 0.05,
+        };
+        let cascades = Cascades::new(&episodes, &nodes, model);
+        // What the attribution found: one parent per drone.
+        let start = [(0, 1), (0, 2), (1, 3), (1, 4)];
+        let found = cascades.search(&start, &[(2, 3), (2, 4)]);
+        let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
+        assert!(
+            kept.contains(&(2, 3)),
+            "the second parent is missing: {found:?}"
+        );
+        assert!(!kept.contains(&(2, 4)), "the uncle is a link: {found:?}");
+        for link in start {
+            assert!(kept.contains(&link), "{link:?} is lost: {found:?}");
+        }
     }
 }
