@@ -219,8 +219,10 @@ pub struct CommGraph {
 }
 
 /// The delay window is fitted to this quantile of the attributed lags at each end: near the
-/// extremes, because a window too narrow pushes the longest true hops onto wrong parents.
-const WINDOW_QUANTILE: f64 = 0.03;
+/// extremes, because a window too narrow pushes the longest true hops onto wrong parents, but
+/// past the few lags that are no hop at all (in a manoeuvre whose leader's turn was missed,
+/// its followers' lags among themselves, a fraction of a hop, are attributed too).
+const WINDOW_QUANTILE: f64 = 0.08;
 /// Lags from a drone's usual parent count towards the delay window up to this multiple of the
 /// window's current end (it may widen by half each round).
 const USUAL_PARENT_REACH: f64 = 1.5;
