@@ -61,16 +61,6 @@ async fn huge_parameters_are_refused_and_a_job_over_its_budget_fails_cleanly() {
     s.stop().await;
 }
 
-async fn job(http: &reqwest::Client, base: &str, id: &str) -> Value {
-    http.get(format!("{base}/v1/jobs/{id}"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap()
-}
-
 /// A job whose worker dies is quarantined: it runs again only alone, and a second death fails
 /// it for good, while the job queued beside it is never taken down with it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -88,29 +78,12 @@ async fn a_job_that_kills_its_process_twice_is_failed_and_runs_alone_in_between(
         (child, base)
     };
     let (mut child, base) = start().await;
-    let rec: Value = http
-        .post(format!("{base}/v1/recordings"))
-        .header("content-type", "text/csv")
-        .body(std::fs::read(&tracks).unwrap())
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let rec = upload_to(&http, &base, &tracks).await;
     let submit = |base: String, params: Value| {
         let http = http.clone();
-        let rec = rec["id"].clone();
+        let body = json!({"recording_id": rec["id"], "params": params});
         async move {
-            let j: Value = http
-                .post(format!("{base}/v1/jobs"))
-                .json(&json!({"recording_id": rec, "params": params}))
-                .send()
-                .await
-                .unwrap()
-                .json()
-                .await
-                .unwrap();
+            let j = submit_to(&http, &base, &body).await;
             j["id"].as_str().unwrap().to_string()
         }
     };
@@ -125,7 +98,7 @@ async fn a_job_that_kills_its_process_twice_is_failed_and_runs_alone_in_between(
     wait_job(&http, &base, &bad, |j| j["attempts"] == 2).await;
     let other = submit(base.clone(), json!({})).await;
     wait_job(&http, &base, &bad, |j| j["stage"] == "smooth").await;
-    let beside = job(&http, &base, &other).await;
+    let beside = get_json(&http, &base, &format!("/v1/jobs/{other}")).await;
     assert_eq!(beside["state"], "queued", "{beside}");
     child.kill().unwrap();
     child.wait().unwrap();

@@ -285,25 +285,13 @@ async fn a_job_whose_process_is_killed_completes_after_restart_without_duplicate
     let base = format!("http://127.0.0.1:{port}");
     let mut child = spawn_binary(&data, port, &args);
     wait_http(&http, &base).await;
-    let rec: Value = http
-        .post(format!("{base}/v1/recordings"))
-        .header("content-type", "text/csv")
-        .body(std::fs::read(&tracks).unwrap())
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let job: Value = http
-        .post(format!("{base}/v1/jobs"))
-        .json(&json!({"recording_id": rec["id"], "params": slow_params(2.0)}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let rec = upload_to(&http, &base, &tracks).await;
+    let job = submit_to(
+        &http,
+        &base,
+        &json!({"recording_id": rec["id"], "params": slow_params(2.0)}),
+    )
+    .await;
     let id = job["id"].as_str().unwrap().to_string();
     wait_job(&http, &base, &id, |j| j["stage"] == "smooth").await;
     child.kill().unwrap(); // SIGKILL: no chance to clean up
@@ -314,14 +302,7 @@ async fn a_job_whose_process_is_killed_completes_after_restart_without_duplicate
     let mut child = spawn_binary(&data, port, &args);
     wait_http(&http, &base).await;
     let done = wait_job(&http, &base, &id, is_final).await;
-    let report: Value = http
-        .get(format!("{base}/v1/jobs/{id}/report"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let report = get_json(&http, &base, &format!("/v1/jobs/{id}/report")).await;
     child.kill().unwrap();
     child.wait().unwrap();
     assert_eq!(done["state"], "succeeded", "{done}");

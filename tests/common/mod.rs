@@ -149,9 +149,7 @@ impl Server {
     }
 
     pub async fn upload_ok(&self, path: &Path) -> Value {
-        let r = self.upload(std::fs::read(path).unwrap(), "text/csv").await;
-        assert!(r.status().is_success(), "{:?}", r.text().await);
-        r.json().await.unwrap()
+        upload_to(&self.http, &self.base, path).await
     }
 
     pub async fn submit(&self, body: Value, key: Option<&str>) -> reqwest::Response {
@@ -163,9 +161,7 @@ impl Server {
     }
 
     pub async fn submit_ok(&self, body: Value) -> Value {
-        let r = self.submit(body, None).await;
-        assert_eq!(r.status(), StatusCode::ACCEPTED);
-        r.json().await.unwrap()
+        submit_to(&self.http, &self.base, &body).await
     }
 
     pub async fn get(&self, path: &str) -> reqwest::Response {
@@ -173,15 +169,45 @@ impl Server {
     }
 
     pub async fn json(&self, path: &str) -> Value {
-        let r = self.get(path).await;
-        assert_eq!(r.status(), StatusCode::OK, "{path}");
-        r.json().await.unwrap()
+        get_json(&self.http, &self.base, path).await
     }
 
     /// Polls a job until `done` holds of it.
     pub async fn wait_job(&self, id: &str, done: impl Fn(&Value) -> bool) -> Value {
         wait_job(&self.http, &self.base, id, done).await
     }
+}
+
+/// Uploads the tracks file at `path` to the server at `base`: the recording.
+pub async fn upload_to(http: &reqwest::Client, base: &str, path: &Path) -> Value {
+    let r = http
+        .post(format!("{base}/v1/recordings"))
+        .header("content-type", "text/csv")
+        .body(std::fs::read(path).unwrap())
+        .send()
+        .await
+        .unwrap();
+    assert!(r.status().is_success(), "{:?}", r.text().await);
+    r.json().await.unwrap()
+}
+
+/// Submits a job to the server at `base`: the job, accepted.
+pub async fn submit_to(http: &reqwest::Client, base: &str, body: &Value) -> Value {
+    let r = http
+        .post(format!("{base}/v1/jobs"))
+        .json(body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::ACCEPTED);
+    r.json().await.unwrap()
+}
+
+/// `GET base + path`, answered 200 with JSON.
+pub async fn get_json(http: &reqwest::Client, base: &str, path: &str) -> Value {
+    let r = http.get(format!("{base}{path}")).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::OK, "{path}");
+    r.json().await.unwrap()
 }
 
 pub async fn wait_job(
