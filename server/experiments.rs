@@ -402,12 +402,7 @@ fn run_one(cfg: &SimConfig, params: &Params) -> anyhow::Result<Outcome> {
         truth: ev.segments.is_none().then_some(ev.truth_topology),
         found: report.verdict.topology,
         confidence: report.verdict.confidence,
-        best_right: report
-            .verdict
-            .scores
-            .iter()
-            .max_by(|a, b| a.1.total_cmp(b.1))
-            .is_some_and(|(t, _)| *t == ev.truth_topology),
+        best_right: report.verdict.likeliest().0 == ev.truth_topology,
         precision: ev.edges.precision,
         f1: ev.edges.f1,
         turn_p: ev.turns.precision,

@@ -385,11 +385,7 @@ fn why_unknown(
     params: &Params,
 ) -> String {
     let useful = useful_episodes(episodes);
-    let best = verdict
-        .scores
-        .iter()
-        .max_by(|a, b| a.1.total_cmp(b.1))
-        .map(|(t, s)| (*t, *s));
+    let best = Some(verdict.likeliest()).filter(|(t, _)| *t != Topology::Unknown);
     if turns.is_empty() {
         format!(
             "unknown: no drone made a major turn ({}°–{}° within {} s), so no manoeuvre shows who talks to whom (drones flying straight, hovering, or circling steadily)",

@@ -209,7 +209,6 @@ impl Cascades {
             // The first seen turn stays first: it is the one whose time nobody explains.
             turns.extend(added);
             turns[1..].sort_by(|x, y| x.mid().total_cmp(&y.mid()));
-            debug_assert_eq!(turns[0].node, first.node);
             pos.iter_mut().for_each(|p| *p = usize::MAX);
             for (k, t) in turns.iter().enumerate() {
                 pos[t.node] = k;

@@ -181,16 +181,13 @@ pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f
     ] {
         scores.insert(t, evidence * (-cost).exp());
     }
-    let (best, conf) = scores
-        .iter()
-        .map(|(t, s)| (*t, *s))
-        .max_by(|a, b| a.1.total_cmp(&b.1))
-        .unwrap_or((Topology::Unknown, 0.0));
-    Verdict {
-        topology: if conf >= tau { best } else { Topology::Unknown },
-        confidence: conf,
+    let mut verdict = Verdict {
+        topology: Topology::Unknown,
+        confidence: 0.0,
         scores,
-    }
+    };
+    verdict.discount(&[], 1.0, tau);
+    verdict
 }
 
 impl Verdict {
@@ -201,14 +198,19 @@ impl Verdict {
                 *s *= factor;
             }
         }
-        let (best, conf) = self
-            .scores
+        let (best, conf) = self.likeliest();
+        self.topology = if conf >= tau { best } else { Topology::Unknown };
+        self.confidence = conf;
+    }
+
+    /// The template with the highest score, and the score (`unknown`, 0 without scores): the
+    /// verdict before τ is applied.
+    pub fn likeliest(&self) -> (Topology, f64) {
+        self.scores
             .iter()
             .map(|(t, s)| (*t, *s))
             .max_by(|a, b| a.1.total_cmp(&b.1))
-            .unwrap_or((Topology::Unknown, 0.0));
-        self.topology = if conf >= tau { best } else { Topology::Unknown };
-        self.confidence = conf;
+            .unwrap_or((Topology::Unknown, 0.0))
     }
 }
 
