@@ -57,6 +57,8 @@ pub struct ApiSettings {
     pub read_token: Option<String>,
     /// Memory budget of one analysis, bytes (LiveAnalyze windows).
     pub memory_budget_bytes: u64,
+    /// Longest one LiveAnalyze update may run (none: no limit).
+    pub job_timeout: Option<std::time::Duration>,
 }
 
 /// What every handler sees.

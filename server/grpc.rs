@@ -579,9 +579,10 @@ impl SwarmTopology for Grpc {
         let stream = request.into_inner();
         let (tx, rx) = mpsc::channel(16);
         let budget = self.app.settings.memory_budget_bytes;
+        let timeout = self.app.settings.job_timeout;
         tokio::spawn(async move {
             let _permit = permit;
-            if let Err(status) = live_session(stream, &tx, budget).await {
+            if let Err(status) = live_session(stream, &tx, budget, timeout).await {
                 let _ = tx.send(Err(status)).await;
             }
         });
@@ -667,17 +668,42 @@ impl LiveWindow {
         Tracks { tracks }
     }
 
-    /// Analyses the window; `None` when it holds nothing to analyse.
-    async fn update(&mut self) -> Result<Option<pb::LiveUpdate>, Status> {
+    /// Analyses the window; `None` when it holds nothing to analyse. The analysis stops within
+    /// a second when the client goes away (`tx` closes) or it runs past `timeout`.
+    async fn update(
+        &mut self,
+        tx: &mpsc::Sender<Result<pb::LiveUpdate, Status>>,
+        timeout: Option<Duration>,
+    ) -> Result<Option<pb::LiveUpdate>, Status> {
         let tracks = self.snapshot();
         self.last_update_s = Some(self.newest_s);
         self.since_update = 0;
         let params = self.params.clone();
-        let report = tokio::task::spawn_blocking(move || {
-            analyze(&tracks, &params, &mut |_, _| {}, &AtomicBool::new(false))
-        })
-        .await
-        .map_err(|e| ApiError::Internal(format!("live analysis: {e}")))?;
+        let cancel = Arc::new(AtomicBool::new(false));
+        let mut work = tokio::task::spawn_blocking({
+            let cancel = cancel.clone();
+            move || analyze(&tracks, &params, &mut |_, _| {}, &cancel)
+        });
+        let deadline = timeout.map(|t| tokio::time::Instant::now() + t);
+        let stopped = tokio::select! {
+            done = &mut work => {
+                Ok(done.map_err(|e| ApiError::Internal(format!("live analysis: {e}")))?)
+            }
+            _ = tx.closed() => Err(Status::cancelled("the client went away")),
+            _ = crate::worker::sleep_until(deadline) => Err(Status::deadline_exceeded(format!(
+                "a LiveAnalyze update ran past the job timeout of {} s (--job-timeout-secs); \
+                 shorten window_s or lower the smoothing",
+                timeout.unwrap_or_default().as_secs_f64()
+            ))),
+        };
+        let report = match stopped {
+            Ok(report) => report,
+            Err(status) => {
+                cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+                let _ = work.await;
+                return Err(status);
+            }
+        };
         let report = match report {
             Ok(r) => r,
             Err(AnalysisError::OverBudget(m)) => return Err(Status::resource_exhausted(m)),
@@ -717,6 +743,7 @@ async fn live_session(
     mut stream: Streaming<pb::TrackChunk>,
     tx: &mpsc::Sender<Result<pb::LiveUpdate, Status>>,
     memory_budget_bytes: u64,
+    timeout: Option<Duration>,
 ) -> Result<(), Status> {
     let mut window: Option<LiveWindow> = None;
     let mut names: Vec<String> = Vec::new();
@@ -790,7 +817,7 @@ async fn live_session(
                 )));
             }
             if w.due()
-                && let Some(update) = w.update().await?
+                && let Some(update) = w.update(tx, timeout).await?
                 && tx.send(Ok(update)).await.is_err()
             {
                 return Ok(()); // the client went away
@@ -798,7 +825,7 @@ async fn live_session(
         }
     }
     if let Some(w) = window.as_mut().filter(|w| w.since_update > 0)
-        && let Some(update) = w.update().await?
+        && let Some(update) = w.update(tx, timeout).await?
     {
         let _ = tx.send(Ok(update)).await;
     }

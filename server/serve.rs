@@ -65,6 +65,11 @@ pub struct ServeArgs {
     /// limit, instead of exhausting the machine.
     #[arg(long, env = "SWARMTOPO_ANALYSIS_MEMORY_MIB", default_value_t = 4096)]
     pub analysis_memory_mib: u64,
+    /// Longest one analysis may run, seconds (0: no limit): a job past it is stopped within a
+    /// second and fails with an error saying so; a LiveAnalyze update past it ends the stream
+    /// with DEADLINE_EXCEEDED.
+    #[arg(long, env = "SWARMTOPO_JOB_TIMEOUT_SECS", default_value_t = 3600.0)]
+    pub job_timeout_secs: f64,
     /// Most LiveAnalyze streams at once; more are refused with RESOURCE_EXHAUSTED.
     #[arg(long, env = "SWARMTOPO_MAX_LIVE_STREAMS", default_value_t = 8)]
     pub max_live_streams: usize,
@@ -90,6 +95,11 @@ impl ServeArgs {
             self.shutdown_grace_secs
         );
         anyhow::ensure!(
+            self.job_timeout_secs.is_finite() && self.job_timeout_secs >= 0.0,
+            "--job-timeout-secs must be 0 (no limit) or more, got {}",
+            self.job_timeout_secs
+        );
+        anyhow::ensure!(
             self.analysis_memory_mib >= 1,
             "--analysis-memory-mib must be at least 1"
         );
@@ -108,6 +118,10 @@ impl ServeArgs {
             }
         }
         Ok(())
+    }
+
+    fn job_timeout(&self) -> Option<Duration> {
+        (self.job_timeout_secs > 0.0).then(|| Duration::from_secs_f64(self.job_timeout_secs))
     }
 
     fn workers(&self) -> usize {
@@ -144,6 +158,7 @@ pub async fn run(
             shutdown_grace: Duration::from_secs_f64(args.shutdown_grace_secs),
             detector,
             memory_budget_bytes: args.analysis_memory_mib << 20,
+            job_timeout: args.job_timeout(),
         },
         metrics.clone(),
         stop_rx.clone(),
@@ -158,6 +173,7 @@ pub async fn run(
             write_token: args.write_token.clone(),
             read_token: args.read_token.clone(),
             memory_budget_bytes: args.analysis_memory_mib << 20,
+            job_timeout: args.job_timeout(),
         },
         pool.wake,
         metrics,

@@ -4,7 +4,9 @@
 //! of workers that died.
 //!
 //! Shutdown: workers stop claiming at once; a running job gets the grace period to finish, then
-//! is stopped at its next stage boundary and put back in the queue, its attempt not counted.
+//! is stopped (the analysis looks at its cancel flag inside its long loops, so within a second)
+//! and put back in the queue, its attempt not counted. A job that runs past the job timeout is
+//! stopped the same way and fails.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -41,6 +43,8 @@ pub struct PoolSettings {
     pub detector: DetectorKind,
     /// Memory budget of one analysis, bytes ([`Params::memory_budget_bytes`]).
     pub memory_budget_bytes: u64,
+    /// Longest a job may run; one that runs past it is stopped and fails (none: no limit).
+    pub job_timeout: Option<Duration>,
 }
 
 /// What the pool shares with the API.
@@ -56,6 +60,7 @@ enum StopReason {
     Client,
     Shutdown,
     LeaseLost,
+    Timeout,
 }
 
 /// Starts the workers and the rescuer. They stop when `shutdown` turns true; the returned set
@@ -81,6 +86,14 @@ pub fn spawn(
     }
     set.spawn(rescuer(store, settings.lease, wake.clone(), shutdown));
     (PoolHandle { wake }, set)
+}
+
+/// Completes at `deadline`, never without one.
+pub(crate) async fn sleep_until(deadline: Option<tokio::time::Instant>) {
+    match deadline {
+        Some(t) => tokio::time::sleep_until(t).await,
+        None => std::future::pending().await,
+    }
 }
 
 /// Completes once shutdown has begun.
@@ -166,6 +179,10 @@ impl Worker {
             Finished::Stopped(StopReason::Client) => ("cancelled", Some(Outcome::Cancelled)),
             Finished::Stopped(StopReason::Shutdown) => ("requeued", Some(Outcome::Requeued)),
             Finished::Stopped(StopReason::LeaseLost) => ("lease_lost", None),
+            Finished::Stopped(StopReason::Timeout) => (
+                "failed",
+                Some(Outcome::Failed("ran past the job timeout".to_string())),
+            ),
         };
         let written = match stored {
             Some(o) => self.store.finish(&job.id, &self.owner, o).await,
@@ -223,13 +240,12 @@ impl Worker {
         let mut stop: Option<StopReason> = None;
         let mut grace_until: Option<tokio::time::Instant> = None;
         let mut shutdown = self.shutdown.clone();
+        let deadline = self
+            .settings
+            .job_timeout
+            .map(|t| tokio::time::Instant::now() + t);
         let result = loop {
-            let grace = async {
-                match grace_until {
-                    Some(t) => tokio::time::sleep_until(t).await,
-                    None => std::future::pending().await,
-                }
-            };
+            let grace = sleep_until(grace_until);
             tokio::select! {
                 result = &mut work => break result,
                 changed = progress_rx.changed() => {
@@ -246,10 +262,22 @@ impl Worker {
                     cancel.store(true, Ordering::Relaxed);
                     grace_until = Some(tokio::time::Instant::now() + Duration::from_secs(3600));
                 }
+                _ = sleep_until(deadline), if stop.is_none() => {
+                    stop = Some(StopReason::Timeout);
+                    cancel.store(true, Ordering::Relaxed);
+                }
             }
         };
         match result {
             Ok(Ok((report, csv))) => Finished::Report(Box::new(report), csv),
+            Ok(Err(InputError::Analysis(AnalysisError::Cancelled(_))))
+                if stop == Some(StopReason::Timeout) =>
+            {
+                Finished::Failed(format!(
+                    "ran past the job timeout of {} s (--job-timeout-secs) and was stopped",
+                    self.settings.job_timeout.unwrap_or_default().as_secs_f64()
+                ))
+            }
             Ok(Err(InputError::Analysis(AnalysisError::Cancelled(_)))) => {
                 Finished::Stopped(stop.unwrap_or(StopReason::Client))
             }

@@ -530,6 +530,76 @@ fn progress_is_reported_and_cancel_stops_between_stages() {
 }
 
 #[test]
+fn cancel_stops_the_work_inside_a_stage() {
+    // Raised as a stage starts, the flag is first seen inside that stage's loops (smoothing, the
+    // graph's EM, the link search, the segment splits), not at the next stage boundary.
+    let run = simulate(&flight(TopologySpec::Ring, 6, 42)).unwrap();
+    for stage in ["smooth", "graph", "segments"] {
+        let cancel = AtomicBool::new(false);
+        let err = analyze(
+            tracks(&run),
+            &Params::default(),
+            &mut |s, _| {
+                if s.name() == stage {
+                    cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+            },
+            &cancel,
+        )
+        .unwrap_err();
+        assert_eq!(err, AnalysisError::Cancelled(stage));
+    }
+}
+
+#[test]
+fn the_smoothings_boundary_counts_against_the_compute_budget() {
+    // One drone, 200 s: at 1 kHz with 2 s windows the grid is small, but each of the 8000 last
+    // points of the segment's two ends is smoothed by a filter of its own, about 7·10¹⁰ steps
+    // (minutes): refused before it starts, and also when gaps split the track into segments.
+    let track = |gap_every: Option<usize>| Tracks {
+        tracks: vec![Track {
+            id: "a".into(),
+            points: (0..2000)
+                .filter(|k| gap_every.is_none_or(|g| k % g >= 10))
+                .map(|k| {
+                    let t = k as f64 / 10.0;
+                    TrackPoint {
+                        t,
+                        x: 10.0 * (t / 10.0).cos(),
+                        y: 10.0 * (t / 10.0).sin(),
+                        z: 5.0,
+                    }
+                })
+                .collect(),
+        }],
+    };
+    let mut p = Params::default();
+    p.apply(["resample_hz=1000", "smooth_ma_s=2", "smooth_cc_s=2"])
+        .unwrap();
+    let go = |t: &Tracks, p: &Params| analyze(t, p, &mut |_, _| {}, &AtomicBool::new(false));
+    match go(&track(None), &p) {
+        Err(AnalysisError::OverBudget(m)) => assert!(m.contains("smooth_ma_s = 2"), "{m}"),
+        other => panic!("{other:?}"),
+    }
+    // 4 s windows and a 1 s gap every 40 s: a segment per 40 s, each with two boundaries.
+    let mut p = Params::default();
+    p.apply([
+        "resample_hz=100",
+        "smooth_ma_s=4",
+        "smooth_cc_s=4",
+        "max_gap_s=0.5",
+    ])
+    .unwrap();
+    let est = swarmtopo_pipeline::analysis::cost_of(&track(Some(400)), &p);
+    assert!(est.operations < p.work_budget_ops as f64, "{est:?}");
+    p.work_budget_ops = (2.0 * est.operations) as u64;
+    match go(&track(Some(400)), &p) {
+        Err(AnalysisError::OverBudget(m)) => assert!(m.contains("smooth_cc_s = 4"), "{m}"),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
 fn the_report_has_the_contracts_shape() {
     let (r, _) = check(&flight(TopologySpec::Star, 9, 41));
     let json: serde_json::Value = serde_json::from_str(&r.to_json()).unwrap();

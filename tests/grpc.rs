@@ -461,6 +461,75 @@ async fn malformed_aborted_and_oversized_streams_store_nothing() {
     server.stop().await;
 }
 
+/// A LiveAnalyze client that goes away while its window is being analysed frees its slot at
+/// once: the analysis stops within a second instead of running to its end.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_live_stream_whose_client_leaves_stops_computing_and_frees_its_slot() {
+    let dir = TempDir::new().unwrap();
+    let tracks = simulate(dir.path(), &["--duration", "30"]);
+    let server = Server::start(
+        &dir.path().join("data"),
+        &["--workers", "0", "--max-live-streams", "1"],
+    )
+    .await;
+    let pts = points(&tracks);
+    let mut first = chunks(&pts, 900);
+    let params = minutes_params();
+    for (name, value) in params.as_object().unwrap() {
+        first[0].params.insert(name.clone(), value.to_string());
+    }
+    first[0].window_s = 30.0;
+    first[0].update_every_s = 12.0;
+    let (mut cut, socket) = breakable_client(&server).await;
+    let (tx, rx) = tokio::sync::mpsc::channel(64);
+    let call = tokio::spawn(async move { cut.live_analyze(ReceiverStream::new(rx)).await });
+    // 9 drones × 14 s: the first update (12 s of the swarm at 1 kHz) is under way.
+    for chunk in first.into_iter().take(14) {
+        tx.send(chunk).await.unwrap();
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let mut c = client(&server, None).await;
+    let e = c
+        .live_analyze(tokio_stream::iter(chunks(&pts[..10], 5)))
+        .await;
+    let e = match e {
+        Err(e) => e,
+        Ok(r) => r.into_inner().message().await.unwrap_err(),
+    };
+    assert_eq!(e.code(), Code::ResourceExhausted, "the one slot is taken");
+    socket.shutdown(std::net::Shutdown::Both).unwrap();
+    let _ = call.await;
+    drop(tx);
+    let gone = std::time::Instant::now();
+    loop {
+        let r = c
+            .live_analyze(tokio_stream::iter(chunks(&pts[..10], 5)))
+            .await;
+        let refused = match r {
+            Err(e) => e.code() == Code::ResourceExhausted,
+            Ok(r) => {
+                let mut r = r.into_inner();
+                loop {
+                    match r.message().await {
+                        Ok(Some(_)) => {}
+                        Ok(None) => break false,
+                        Err(e) => break e.code() == Code::ResourceExhausted,
+                    }
+                }
+            }
+        };
+        if !refused {
+            break;
+        }
+        assert!(
+            gone.elapsed() < Duration::from_secs(20),
+            "the slot is still taken 20 s after the client left"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    server.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tokens_health_and_reflection() {
     let dir = TempDir::new().unwrap();

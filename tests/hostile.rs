@@ -117,3 +117,103 @@ async fn a_job_that_kills_its_process_twice_is_failed_and_runs_alone_in_between(
     assert_eq!(done["state"], "succeeded", "{done}");
     assert_eq!(done["attempts"], 1, "the job beside it lost no attempt");
 }
+
+/// Cancel and the job timeout reach inside a stage: a job minutes long stops within seconds.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancel_and_the_job_timeout_stop_a_job_inside_its_stage() {
+    let dir = TempDir::new().unwrap();
+    let tracks = simulate(dir.path(), &["--duration", "60"]);
+    let s = Server::start(
+        &dir.path().join("data"),
+        &["--workers", "1", "--job-timeout-secs", "4"],
+    )
+    .await;
+    let rec = s.upload_ok(&tracks).await;
+    let body = json!({"recording_id": rec["id"], "params": minutes_params()});
+    // Bounds that leave minutes of work on the table if the stop waited for the stage's end.
+    let within = std::time::Duration::from_secs(20);
+
+    let job = s.submit_ok(body.clone()).await;
+    let id = job["id"].as_str().unwrap();
+    s.wait_job(id, |j| j["stage"] == "smooth").await;
+    let asked = std::time::Instant::now();
+    let r = s
+        .http
+        .post(s.url(&format!("/v1/jobs/{id}/cancel")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    let done = s.wait_job(id, is_final).await;
+    assert_eq!(done["state"], "cancelled", "{done}");
+    assert!(
+        asked.elapsed() < within,
+        "cancel took {:?}",
+        asked.elapsed()
+    );
+
+    let job = s.submit_ok(body).await;
+    let id = job["id"].as_str().unwrap();
+    let started = std::time::Instant::now();
+    let done = s.wait_job(id, is_final).await;
+    assert_eq!(done["state"], "failed", "{done}");
+    let error = done["error"].as_str().unwrap();
+    assert!(error.contains("job timeout of 4 s"), "{error}");
+    assert_eq!(done["attempts"], 1, "a timed-out job is not retried");
+    assert!(started.elapsed() < within, "took {:?}", started.elapsed());
+
+    let ok = s.submit_ok(json!({"recording_id": rec["id"]})).await;
+    let ok = s.wait_job(ok["id"].as_str().unwrap(), is_final).await;
+    assert_eq!(ok["state"], "succeeded", "{ok}");
+    s.stop().await;
+}
+
+/// SIGTERM with no grace stops a job minutes from its end at once: the process exits, and the
+/// job is back in the queue with its attempt not counted.
+#[cfg(unix)]
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_stops_a_running_job_inside_its_stage() {
+    let dir = TempDir::new().unwrap();
+    let tracks = simulate(dir.path(), &["--duration", "60"]);
+    let data = dir.path().join("data");
+    let http = reqwest::Client::new();
+    let port = free_port();
+    let base = format!("http://127.0.0.1:{port}");
+    let mut child = spawn_binary(
+        &data,
+        port,
+        &["--workers", "1", "--shutdown-grace-secs", "0"],
+    );
+    wait_http(&http, &base).await;
+    let rec = upload_to(&http, &base, &tracks).await;
+    let job = submit_to(
+        &http,
+        &base,
+        &json!({"recording_id": rec["id"], "params": minutes_params()}),
+    )
+    .await;
+    let id = job["id"].as_str().unwrap();
+    wait_job(&http, &base, id, |j| j["stage"] == "smooth").await;
+    let status = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let asked = std::time::Instant::now();
+    let exited = loop {
+        if let Some(code) = child.try_wait().unwrap() {
+            break code;
+        }
+        if asked.elapsed() > std::time::Duration::from_secs(20) {
+            child.kill().unwrap();
+            panic!("still running 20 s after SIGTERM");
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    };
+    assert!(exited.success(), "{exited:?}");
+    let s = Server::start(&data, &["--workers", "0"]).await;
+    let back = s.json(&format!("/v1/jobs/{id}")).await;
+    assert_eq!(back["state"], "queued", "{back}");
+    assert_eq!(back["attempts"], 0, "{back}");
+    s.stop().await;
+}

@@ -6,8 +6,9 @@
 //! its own module, callable alone.
 
 use std::collections::{BTreeMap, HashMap};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 
+use crate::cancel::{Cancel, Cancelled};
 use crate::cascade::{Cascades, ring_closure};
 use crate::classify::{Verdict, classify};
 use crate::episodes::{Episode, episodes_from_turns};
@@ -91,7 +92,8 @@ pub struct Cost {
     pub samples: f64,
     /// Bytes the stages hold at their peak.
     pub bytes: f64,
-    /// Multiply-adds of the smoothing and the turn detector.
+    /// Inner-loop steps of the smoothing ([`crate::smooth::segment_steps`]) and the turn
+    /// detector, each track taken as one segment.
     pub operations: f64,
 }
 
@@ -100,27 +102,39 @@ pub struct Cost {
 /// headings (with room to spare).
 const BYTES_PER_SAMPLE: f64 = 256.0;
 
+/// Steps per grid sample outside the smoothing: resampling, the turn detector's headings.
+const STEPS_PER_SAMPLE: f64 = 16.0;
+
+/// Smoothing and per-sample steps over segments of these lengths on a grid of `dt_s`.
+fn steps_over(lengths: impl Iterator<Item = usize>, dt_s: f64, params: &Params) -> f64 {
+    lengths
+        .map(|n| {
+            let smoothing = if params.smooth {
+                crate::smooth::segment_steps(n, dt_s, params.smooth_ma_s, params.smooth_cc_s)
+            } else {
+                0.0
+            };
+            smoothing + STEPS_PER_SAMPLE * n as f64
+        })
+        .sum()
+}
+
 /// Estimates the cost of [`analyze`] on `tracks` with `params`.
 pub fn cost_of(tracks: &Tracks, params: &Params) -> Cost {
     let hz = params.resample_hz;
-    let samples: f64 = tracks
+    let lengths: Vec<usize> = tracks
         .tracks
         .iter()
         .map(|t| match (t.points.first(), t.points.last()) {
-            (Some(a), Some(b)) => (b.t - a.t).max(0.0) * hz + 1.0,
-            _ => 0.0,
+            (Some(a), Some(b)) => ((b.t - a.t).max(0.0) * hz) as usize + 1,
+            _ => 0,
         })
-        .sum();
-    let smoothing = if params.smooth {
-        2.0 * (params.smooth_ma_s + params.smooth_cc_s) * hz + 2.0
-    } else {
-        0.0
-    };
-    let turn_window = params.turn_window_s * hz;
+        .collect();
+    let samples = lengths.iter().sum::<usize>() as f64;
     Cost {
         samples,
         bytes: samples * BYTES_PER_SAMPLE,
-        operations: samples * (smoothing + turn_window + 16.0),
+        operations: steps_over(lengths.into_iter(), 1.0 / hz, params),
     }
 }
 
@@ -142,7 +156,13 @@ pub fn check_budget(tracks: &Tracks, params: &Params) -> Result<Cost, AnalysisEr
             gib(params.memory_budget_bytes as f64)
         )));
     }
-    if cost.operations > params.work_budget_ops as f64 {
+    check_work(cost.operations, cost.samples, params)?;
+    Ok(cost)
+}
+
+/// Refuses `operations` steps over `samples` grid samples when they are over the compute budget.
+fn check_work(operations: f64, samples: f64, params: &Params) -> Result<(), AnalysisError> {
+    if operations > params.work_budget_ops as f64 {
         return Err(AnalysisError::OverBudget(format!(
             "smooth_ma_s = {}, smooth_cc_s = {} and turn_window_s = {} at resample_hz = {} cost \
              {:.2e} operations over {:.3e} samples, over the budget of {:.2e} per analysis: \
@@ -151,16 +171,31 @@ pub fn check_budget(tracks: &Tracks, params: &Params) -> Result<Cost, AnalysisEr
             params.smooth_cc_s,
             params.turn_window_s,
             params.resample_hz,
-            cost.operations,
-            cost.samples,
+            operations,
+            samples,
             params.work_budget_ops as f64
         )));
     }
-    Ok(cost)
+    Ok(())
+}
+
+/// The smoothing's cost over the segments resampling made: gaps split a track, and every
+/// segment long enough for the full filter has two boundaries of its own to smooth.
+fn check_segments(resampled: &[Resampled], params: &Params) -> Result<(), AnalysisError> {
+    let segments = || resampled.iter().flat_map(|r| r.segments.iter());
+    let samples = segments().map(|s| s.points.len()).sum::<usize>() as f64;
+    let operations = steps_over(
+        segments().map(|s| s.points.len()),
+        1.0 / params.resample_hz,
+        params,
+    );
+    check_work(operations, samples, params)
 }
 
 /// Analyses labeled tracks. `progress(stage, fraction)` is called as each stage starts, with
-/// the fraction of the work done; `cancel` is checked between stages.
+/// the fraction of the work done; `cancel` is checked between stages and inside the long loops
+/// of smoothing and graph inference, so a raised flag stops the work within a fraction of a
+/// second.
 ///
 /// # Errors
 /// [`AnalysisError::NoDrones`] for empty tracks; [`AnalysisError::Cancelled`] when `cancel`
@@ -175,8 +210,10 @@ pub fn analyze(
         return Err(AnalysisError::NoDrones);
     }
     check_budget(tracks, params)?;
+    let flag = cancel;
+    let cancel = Cancel::on(flag);
     let mut step = |stage: Stage| -> Result<(), AnalysisError> {
-        if cancel.load(Ordering::Relaxed) {
+        if cancel.raised() {
             return Err(AnalysisError::Cancelled(stage.name()));
         }
         let k = Stage::ALL.iter().position(|s| *s == stage).unwrap_or(0);
@@ -193,9 +230,11 @@ pub fn analyze(
         .iter()
         .map(|t| resample(t, dt, params.max_gap_s))
         .collect();
+    check_segments(&resampled, params)?;
     step(Stage::Smooth)?;
     let smoothed = if params.smooth {
-        smooth_tracks(&resampled, params.smooth_ma_s, params.smooth_cc_s)
+        smooth_tracks(&resampled, params.smooth_ma_s, params.smooth_cc_s, cancel)
+            .map_err(|_| AnalysisError::Cancelled(Stage::Smooth.name()))?
     } else {
         resampled
     };
@@ -205,7 +244,9 @@ pub fn analyze(
     let episodes = episodes_from_turns(&turns);
     step(Stage::Graph)?;
     let positions = Positions::new(&smoothed);
-    let (graph, verdict) = infer(&episodes, &drones, &positions, params);
+    let stopped = |stage: Stage| move |_: Cancelled| AnalysisError::Cancelled(stage.name());
+    let (graph, verdict) =
+        infer(&episodes, &drones, &positions, params, cancel).map_err(stopped(Stage::Graph))?;
     let (graph, verdict) =
         if useful_episodes(&episodes) < FEW_EPISODES && drones.len() <= CORRELATION_MAX_DRONES {
             let graph = with_correlation(graph, &smoothed);
@@ -228,8 +269,9 @@ pub fn analyze(
         notes.push(why_unknown(&turns, &episodes, &graph, &verdict, params));
     }
     let segments = segments(
-        &episodes, &graph, &verdict, &drones, &positions, params, t0, t1,
-    );
+        &episodes, &graph, &verdict, &drones, &positions, params, t0, t1, cancel,
+    )
+    .map_err(stopped(Stage::Segments))?;
 
     Ok(Report {
         schema: SCHEMA,
@@ -414,21 +456,26 @@ fn why_unknown(
 }
 
 /// Infers the graph of some episodes and classifies it over the drones that took part.
+///
+/// # Errors
+/// [`Cancelled`] once `cancel` is raised.
 pub fn infer(
     episodes: &[Episode],
     drones: &[String],
     positions: &Positions<'_>,
     params: &Params,
-) -> (CommGraph, Verdict) {
-    let mut graph = graph_from_episodes(episodes, drones, positions, params);
+    cancel: Cancel<'_>,
+) -> Result<(CommGraph, Verdict), Cancelled> {
+    let mut graph = graph_from_episodes(episodes, drones, positions, params, cancel)?;
     weigh_links(
         &mut graph,
         episodes,
         params.edge_min_rate,
         params.edge_min_support,
-    );
+        cancel,
+    )?;
     let verdict = verdict_of(&graph, episodes, params);
-    (graph, verdict)
+    Ok((graph, verdict))
 }
 
 /// The `basis` prefix of a ring's closing link inferred from a path's shape.
@@ -438,10 +485,16 @@ const CLOSURE_BASIS: &str = "inferred: ring closure";
 /// ([`crate::cascade`]): each link weighed by its posterior probability, with the manoeuvres
 /// it carried first as its support; then, where that graph is a path, decides the ring's
 /// closing link.
-fn weigh_links(graph: &mut CommGraph, episodes: &[Episode], min_rate: f64, min_support: f64) {
+fn weigh_links(
+    graph: &mut CommGraph,
+    episodes: &[Episode],
+    min_rate: f64,
+    min_support: f64,
+    cancel: Cancel<'_>,
+) -> Result<(), Cancelled> {
     let mut cascades = Cascades::new(episodes, &graph.nodes, graph.model);
     if cascades.len() == 0 {
-        return;
+        return Ok(());
     }
     let index: HashMap<&str, usize> = graph
         .nodes
@@ -481,7 +534,7 @@ fn weigh_links(graph: &mut CommGraph, episodes: &[Episode], min_rate: f64, min_s
         .map(|(&k, _)| k)
         .collect();
     extra.sort_unstable();
-    let found = cascades.search(&start, &extra);
+    let found = cascades.search(&start, &extra, cancel)?;
     let links: Vec<(usize, usize)> = found.iter().map(|f| f.0).collect();
     let carried = cascades.carried(&links);
     let mut edges = Vec::new();
@@ -572,6 +625,7 @@ fn weigh_links(graph: &mut CommGraph, episodes: &[Episode], min_rate: f64, min_s
         }
     }
     graph.edges = edges;
+    Ok(())
 }
 
 /// Classifies a graph over the drones that took part in the episodes, with the caveats of
@@ -715,7 +769,8 @@ fn segments(
     params: &Params,
     t0: f64,
     t1: f64,
-) -> Vec<SegmentReport> {
+    cancel: Cancel<'_>,
+) -> Result<Vec<SegmentReport>, Cancelled> {
     let edges_of = |g: &CommGraph| -> Vec<Edge> {
         g.edges
             .iter()
@@ -723,13 +778,18 @@ fn segments(
             .collect()
     };
     // Every final segment was inferred as one side of a split during the search: keep them.
+    // A cancelled split reads `unknown`; the search then ends at the next look at the flag.
     let mut inferred: HashMap<(usize, usize), (CommGraph, Verdict)> = HashMap::new();
     let mut classify_range = |r: std::ops::Range<usize>| -> Topology {
-        inferred
-            .entry((r.start, r.end))
-            .or_insert_with(|| infer(&episodes[r], drones, positions, params))
-            .1
-            .topology
+        match inferred.entry((r.start, r.end)) {
+            std::collections::hash_map::Entry::Occupied(e) => e.get().1.topology,
+            std::collections::hash_map::Entry::Vacant(e) => {
+                match infer(&episodes[r], drones, positions, params, cancel) {
+                    Ok(found) => e.insert(found).1.topology,
+                    Err(Cancelled) => Topology::Unknown,
+                }
+            }
+        }
     };
     let cuts = change_points(
         episodes,
@@ -738,23 +798,25 @@ fn segments(
         params.change_threshold,
         &mut classify_range,
     );
+    cancel.check()?;
     if cuts.is_empty() {
-        return vec![SegmentReport {
+        return Ok(vec![SegmentReport {
             start_s: t0,
             end_s: t1,
             topology: verdict.topology,
             confidence: verdict.confidence,
             edges: edges_of(graph),
-        }];
+        }]);
     }
     let mut bounds = vec![0];
     bounds.extend(&cuts);
     bounds.push(episodes.len());
     let mut out = Vec::new();
     for w in bounds.windows(2) {
-        let (g, v) = inferred
-            .remove(&(w[0], w[1]))
-            .unwrap_or_else(|| infer(&episodes[w[0]..w[1]], drones, positions, params));
+        let (g, v) = match inferred.remove(&(w[0], w[1])) {
+            Some(found) => found,
+            None => infer(&episodes[w[0]..w[1]], drones, positions, params, cancel)?,
+        };
         let start = if w[0] == 0 {
             t0
         } else {
@@ -773,5 +835,5 @@ fn segments(
             edges: edges_of(&g),
         });
     }
-    out
+    Ok(out)
 }

@@ -68,6 +68,7 @@
 
 use std::collections::{BTreeSet, HashMap};
 
+use crate::cancel::{Cancel, Cancelled};
 use crate::episodes::Episode;
 use crate::graph::DelayModel;
 
@@ -352,12 +353,14 @@ impl Cascades {
 
     /// The link search: from `start`, the links that carried turns, toggles the link of best
     /// log-posterior gain among those and `extra` (candidates not in the graph at first) while
-    /// one gains. Returns the links with each one's posterior probability given the others.
+    /// one gains. Returns the links with each one's posterior probability given the others, or
+    /// [`Cancelled`] once `cancel` is raised (looked at before every change).
     pub(crate) fn search(
         &self,
         start: &[(usize, usize)],
         extra: &[(usize, usize)],
-    ) -> Vec<((usize, usize), f64)> {
+        cancel: Cancel<'_>,
+    ) -> Result<Vec<WeighedLink>, Cancelled> {
         let n = self.n;
         let odds = self.link_log_odds();
         let mut adj: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); n];
@@ -391,6 +394,7 @@ impl Cascades {
         };
         let mut gains: Vec<f64> = candidates.iter().map(|&c| net(&adj, c)).collect();
         for _ in 0..CHANGES_PER_DRONE * n + 16 {
+            cancel.check()?;
             let Some((best, &g)) = gains.iter().enumerate().max_by(|x, y| x.1.total_cmp(y.1))
             else {
                 break;
@@ -424,9 +428,12 @@ impl Cascades {
             }
         }
         out.sort_by_key(|x| x.0);
-        out
+        Ok(out)
     }
 }
+
+/// A link and its posterior probability given the others.
+pub(crate) type WeighedLink = ((usize, usize), f64);
 
 fn sigmoid(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
@@ -591,7 +598,12 @@ mod tests {
         start.push(uncle);
 
         let without = Cascades::new(&episodes, &nodes, model);
-        let kept: Vec<(usize, usize)> = without.search(&start, &[]).iter().map(|l| l.0).collect();
+        let kept: Vec<(usize, usize)> = without
+            .search(&start, &[], Cancel::NEVER)
+            .unwrap()
+            .iter()
+            .map(|l| l.0)
+            .collect();
         assert!(
             kept.contains(&uncle),
             "without the missed turns put in, the uncle explains them: {kept:?}"
@@ -599,7 +611,7 @@ mod tests {
 
         let mut with = Cascades::new(&episodes, &nodes, model);
         with.impute_missed(&start);
-        let found = with.search(&start, &[]);
+        let found = with.search(&start, &[], Cancel::NEVER).unwrap();
         let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
         assert!(!kept.contains(&uncle), "the uncle stays: {found:?}");
         for link in &truth {
@@ -640,7 +652,9 @@ mod tests {
         let cascades = Cascades::new(&episodes, &nodes, model);
         // What the attribution found: one parent per drone.
         let start = [(0, 1), (0, 2), (1, 3), (1, 4)];
-        let found = cascades.search(&start, &[(2, 3), (2, 4)]);
+        let found = cascades
+            .search(&start, &[(2, 3), (2, 4)], Cancel::NEVER)
+            .unwrap();
         let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
         assert!(
             kept.contains(&(2, 3)),

@@ -37,6 +37,7 @@ use std::collections::HashMap;
 
 use serde::Serialize;
 
+use crate::cancel::{Cancel, Cancelled};
 use crate::episodes::Episode;
 use crate::params::Params;
 use crate::resample::Resampled;
@@ -283,12 +284,16 @@ fn cdf(x: f64) -> f64 {
 
 /// Infers the communication graph over `drones` from the episodes. `positions` gives where each
 /// drone was, for the spatial prior.
+///
+/// # Errors
+/// [`Cancelled`] once `cancel` is raised (looked at in every round of the EM).
 pub fn graph_from_episodes(
     episodes: &[Episode],
     drones: &[String],
     positions: &Positions<'_>,
     params: &Params,
-) -> CommGraph {
+    cancel: Cancel<'_>,
+) -> Result<CommGraph, Cancelled> {
     let mut nodes: Vec<String> = drones.to_vec();
     nodes.sort_by(|a, b| cmp_labels(a, b));
     let index: HashMap<&str, usize> = nodes
@@ -372,10 +377,11 @@ pub fn graph_from_episodes(
     let mut posteriors: Vec<Vec<Vec<(usize, f64)>>> = Vec::new();
     let mut null_posterior: Vec<Vec<f64>> = Vec::new();
     for round in 0..params.em_iterations.max(1) {
+        cancel.check()?;
         let null = model.unseen();
         let candidates = candidates_under(&model, episodes, &spread, null);
         let prior = ParentPrior::new(&candidates, &ids, &spatial, n, alpha);
-        learn_parent_weights(&mut theta, &candidates, &ids, &prior, null, n);
+        learn_parent_weights(&mut theta, &candidates, &ids, &prior, null, n, cancel)?;
         // Posteriors with the learned weights; support and lags from them.
         support.iter_mut().for_each(|x| *x = 0.0);
         let mut lags: Vec<(f64, f64)> = Vec::new();
@@ -509,7 +515,7 @@ pub fn graph_from_episodes(
         })
         .collect();
 
-    CommGraph {
+    Ok(CommGraph {
         nodes,
         edges,
         delay: DelayEstimate {
@@ -527,7 +533,7 @@ pub fn graph_from_episodes(
         model,
         notes: Vec::new(),
         ring_closure: None,
-    }
+    })
 }
 
 /// Per episode, per turn: its candidate parents (index in the episode) with the delay density.
@@ -649,7 +655,8 @@ fn learn_parent_weights(
     prior: &ParentPrior,
     null: f64,
     n: usize,
-) {
+    cancel: Cancel<'_>,
+) -> Result<(), Cancelled> {
     let cell = |p: usize, c: usize| p * n + c;
     // The turns as flat arrays, built once: per turn its "unseen" cell and the range of its
     // candidates; per candidate its (parent, child) cell and delay density.
@@ -686,6 +693,7 @@ fn learn_parent_weights(
         .collect();
     let mut counts = vec![0.0f64; (n + 1) * n];
     for _ in 0..INNER_ITERATIONS {
+        cancel.check()?;
         for &(i, _, _) in &active {
             counts[i] = 0.0;
         }
@@ -713,6 +721,7 @@ fn learn_parent_weights(
             break;
         }
     }
+    Ok(())
 }
 
 /// Lags from each drone's usual parent, in every episode where both turned in view, up to
@@ -870,7 +879,9 @@ mod tests {
             &labels(drones),
             &Positions::new(&tracks),
             &Params::default(),
+            Cancel::NEVER,
         )
+        .expect("never cancelled")
     }
 
     fn labels(n: &[&str]) -> Vec<String> {

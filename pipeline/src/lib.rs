@@ -15,7 +15,8 @@
 //! - [`metrics`]: degrees, density, clustering, betweenness, critical drones.
 //! - [`classify`]: template scores and the verdict.
 //! - [`segments`]: changes of topology over time.
-//! - [`analysis`]: all stages in order, with progress and cancellation; [`report`] is its output.
+//! - [`analysis`]: all stages in order, with progress and cancellation ([`cancel`]); [`report`]
+//!   is its output.
 //! - [`truth`], [`evaluate`]: the ground truth and the scores against it.
 //! - [`topology`], [`params`]: topology names and exact classes; every tunable by name.
 //!
@@ -24,6 +25,7 @@
 #![deny(missing_docs)]
 
 pub mod analysis;
+pub mod cancel;
 pub mod cascade;
 pub mod classify;
 pub mod clip;

@@ -82,16 +82,18 @@ pub struct Params {
     /// runs the analysis (the CLI's and server's `--analysis-memory-mib`), not by name.
     #[serde(skip)]
     pub memory_budget_bytes: u64,
-    /// Most arithmetic one analysis may plan to do (multiply-adds of the smoothing and the turn
-    /// detector): the compute budget, checked like the memory one.
+    /// Most arithmetic one analysis may plan to do (inner-loop steps of the smoothing and the
+    /// turn detector, [`crate::analysis::Cost::operations`]): the compute budget, checked like
+    /// the memory one, and again on the segments resampling made.
     #[serde(skip)]
     pub work_budget_ops: u64,
 }
 
 /// Default memory budget of one analysis: 4 GiB.
 pub const DEFAULT_MEMORY_BUDGET_BYTES: u64 = 4 << 30;
-/// Default compute budget of one analysis: 2·10¹¹ multiply-adds (minutes on one core, not hours).
-pub const DEFAULT_WORK_BUDGET_OPS: u64 = 200_000_000_000;
+/// Default compute budget of one analysis: 2·10¹⁰ inner-loop steps, about a minute on one core
+/// (a 200-drone, one-hour flight at 20 Hz with 2 s smoothing windows takes 3·10⁹).
+pub const DEFAULT_WORK_BUDGET_OPS: u64 = 20_000_000_000;
 
 impl Default for Params {
     fn default() -> Self {

@@ -14,6 +14,8 @@
 use std::fmt;
 use std::str::FromStr;
 
+use crate::cancel::{Cancel, Cancelled};
+
 /// Kernel families for the two averages.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Kernel {
@@ -134,7 +136,19 @@ pub enum SmoothError {
     /// A setting is out of range.
     #[error("CCMA setting {0}")]
     Invalid(String),
+    /// The caller's [`Cancel`] was raised.
+    #[error("cancelled")]
+    Cancelled,
 }
+
+impl From<Cancelled> for SmoothError {
+    fn from(_: Cancelled) -> Self {
+        SmoothError::Cancelled
+    }
+}
+
+/// Output points between two looks at the cancellation flag.
+const CANCEL_EVERY: usize = 1024;
 
 /// Guard for collinear or repeated points: |v1 × v2| below this fraction of |v1|·|v2| counts
 /// as a straight line (zero curvature).
@@ -265,22 +279,25 @@ impl Kernels {
 }
 
 /// The moving average, "valid" part: `points.len() − 2·w_ma` points.
-fn moving_average(points: &[P3], k: &[f64]) -> Vec<P3> {
+fn moving_average(points: &[P3], k: &[f64], cancel: Cancel<'_>) -> Result<Vec<P3>, Cancelled> {
     let m = k.len();
     if points.len() < m {
-        return Vec::new();
+        return Ok(Vec::new());
     }
-    (0..=points.len() - m)
-        .map(|i| {
-            let mut acc = [0.0; 3];
-            for (w, p) in k.iter().zip(&points[i..i + m]) {
-                acc[0] += w * p[0];
-                acc[1] += w * p[1];
-                acc[2] += w * p[2];
-            }
-            acc
-        })
-        .collect()
+    let mut out = Vec::with_capacity(points.len() - m + 1);
+    for i in 0..=points.len() - m {
+        if i % CANCEL_EVERY == 0 {
+            cancel.check()?;
+        }
+        let mut acc = [0.0; 3];
+        for (w, p) in k.iter().zip(&points[i..i + m]) {
+            acc[0] += w * p[0];
+            acc[1] += w * p[1];
+            acc[2] += w * p[2];
+        }
+        out.push(acc);
+    }
+    Ok(out)
 }
 
 /// The full filter with boundary mode `none`: `n − 2(w_ma + w_cc + 1)` points (or `n − 2·w_ma`
@@ -291,16 +308,17 @@ fn filter_none(
     w_cc: usize,
     correction: bool,
     kernels: &Kernels,
-) -> Vec<P3> {
+    cancel: Cancel<'_>,
+) -> Result<Vec<P3>, Cancelled> {
     let k_ma = &kernels.ma;
-    let ma = moving_average(points, k_ma);
+    let ma = moving_average(points, k_ma, cancel)?;
     if !correction {
-        return ma;
+        return Ok(ma);
     }
     let w = w_ma + w_cc + 1;
     let n = points.len();
     if n < 2 * w + 1 {
-        return Vec::new();
+        return Ok(Vec::new());
     }
     // Curvature, binormal and shrink ratio at every inner point of the average.
     let len = ma.len();
@@ -308,6 +326,9 @@ fn filter_none(
     let mut binormal = vec![[0.0; 3]; len];
     let mut ratio = vec![0.0; len];
     for i in 1..len - 1 {
+        if i % CANCEL_EVERY == 0 {
+            cancel.check()?;
+        }
         let v1 = sub(ma[i], ma[i - 1]);
         let v2 = sub(ma[i + 1], ma[i]);
         let c = cross(v1, v2);
@@ -326,8 +347,12 @@ fn filter_none(
         }
     }
     let k_cc = &kernels.cc;
-    (0..n - 2 * w)
-        .map(|j| {
+    let mut out = Vec::with_capacity(n - 2 * w);
+    for j in 0..n - 2 * w {
+        if j % CANCEL_EVERY == 0 {
+            cancel.check()?;
+        }
+        out.push({
             let c = j + w_cc + 1;
             let tangent = sub(ma[c + 1], ma[c - 1]);
             let tn = norm(tangent);
@@ -343,13 +368,15 @@ fn filter_none(
                 shift[2] += binormal[i][2] * s;
             }
             if tn == 0.0 {
-                return ma[c];
+                ma[c]
+            } else {
+                let t = [tangent[0] / tn, tangent[1] / tn, tangent[2] / tn];
+                let d = cross(t, shift);
+                [ma[c][0] + d[0], ma[c][1] + d[1], ma[c][2] + d[2]]
             }
-            let t = [tangent[0] / tn, tangent[1] / tn, tangent[2] / tn];
-            let d = cross(t, shift);
-            [ma[c][0] + d[0], ma[c][1] + d[1], ma[c][2] + d[2]]
-        })
-        .collect()
+        });
+    }
+    Ok(out)
 }
 
 /// Smooths a path with CCMA. 2D paths are given with z = 0.
@@ -359,6 +386,14 @@ fn filter_none(
 /// [`SmoothError::TooFewPoints`] below 3 points, or below `2w + 1` points for the modes `none`
 /// and `fill_boundary`, or below `w` points for `wrapping`.
 pub fn ccma(points: &[P3], p: &Ccma) -> Result<Vec<P3>, SmoothError> {
+    ccma_until(points, p, Cancel::NEVER)
+}
+
+/// [`ccma`], stopping early when `cancel` is raised.
+///
+/// # Errors
+/// As [`ccma`]; [`SmoothError::Cancelled`] once `cancel` is raised.
+pub fn ccma_until(points: &[P3], p: &Ccma, cancel: Cancel<'_>) -> Result<Vec<P3>, SmoothError> {
     if p.w_ma == 0 {
         return Err(SmoothError::Invalid("w_ma must be at least 1".into()));
     }
@@ -381,7 +416,7 @@ pub fn ccma(points: &[P3], p: &Ccma) -> Result<Vec<P3>, SmoothError> {
         p.w_ma
     };
     let kernels = Kernels::new(p, p.w_ma, p.w_cc);
-    let run = |pts: &[P3]| filter_none(pts, p.w_ma, p.w_cc, p.correction, &kernels);
+    let run = |pts: &[P3]| filter_none(pts, p.w_ma, p.w_cc, p.correction, &kernels, cancel);
     match p.boundary {
         Boundary::None => {
             if n < 2 * w + 1 {
@@ -390,14 +425,14 @@ pub fn ccma(points: &[P3], p: &Ccma) -> Result<Vec<P3>, SmoothError> {
                     got: n,
                 });
             }
-            Ok(run(points))
+            Ok(run(points)?)
         }
         Boundary::Padding => {
             let mut padded = Vec::with_capacity(n + 2 * w);
             padded.extend(std::iter::repeat_n(points[0], w));
             padded.extend_from_slice(points);
             padded.extend(std::iter::repeat_n(points[n - 1], w));
-            Ok(run(&padded))
+            Ok(run(&padded)?)
         }
         Boundary::Wrapping => {
             if n < w {
@@ -407,7 +442,7 @@ pub fn ccma(points: &[P3], p: &Ccma) -> Result<Vec<P3>, SmoothError> {
             padded.extend_from_slice(&points[n - w..]);
             padded.extend_from_slice(points);
             padded.extend_from_slice(&points[..w]);
-            Ok(run(&padded))
+            Ok(run(&padded)?)
         }
         Boundary::FillBoundary => {
             if n < 2 * w + 1 {
@@ -419,7 +454,7 @@ pub fn ccma(points: &[P3], p: &Ccma) -> Result<Vec<P3>, SmoothError> {
             let mut out = vec![[0.0; 3]; n];
             out[0] = points[0];
             out[n - 1] = points[n - 1];
-            out[w..n - w].copy_from_slice(&run(points));
+            out[w..n - w].copy_from_slice(&run(points)?);
             let widths: Vec<(usize, usize)> = if p.correction {
                 descending_widths(p.w_ma, p.w_cc)
             } else {
@@ -434,65 +469,114 @@ pub fn ccma(points: &[P3], p: &Ccma) -> Result<Vec<P3>, SmoothError> {
                 let (head, tail) = (&points[..2 * i + 1], &points[n - 2 * i - 1..]);
                 // Width (0, c) is a plain 3-point moving average around the point.
                 let small = Kernels::new(p, a.max(1), c);
-                let one = |pts: &[P3]| -> P3 {
-                    if a == 0 {
+                let one = |pts: &[P3]| -> Result<P3, Cancelled> {
+                    Ok(if a == 0 {
                         let mid = pts.len() / 2;
-                        moving_average(&pts[mid - 1..=mid + 1], &small.ma)[0]
+                        moving_average(&pts[mid - 1..=mid + 1], &small.ma, cancel)?[0]
                     } else if p.correction {
-                        filter_none(pts, a, c, true, &small)[0]
+                        filter_none(pts, a, c, true, &small, cancel)?[0]
                     } else {
-                        moving_average(pts, &small.ma)[0]
-                    }
+                        moving_average(pts, &small.ma, cancel)?[0]
+                    })
                 };
-                out[i] = one(head);
-                out[n - 1 - i] = one(tail);
+                out[i] = one(head)?;
+                out[n - 1 - i] = one(tail)?;
             }
             Ok(out)
         }
     }
 }
 
+/// The filter [`smooth_tracks`] runs on a segment of `n` points sampled every `dt_s`, for
+/// half-widths in seconds: the widths rounded to samples and capped at the segment's length (a
+/// window wider than the segment averages the whole segment either way, so the kernels stay as
+/// small as the data); `fill_boundary` where the segment is long enough, else `padding`.
+fn segment_filter(n: usize, dt_s: f64, ma_s: f64, cc_s: f64) -> Ccma {
+    let w_ma = ((ma_s / dt_s).round().min(n as f64) as usize).max(1);
+    let w_cc = (cc_s / dt_s).round().min(n as f64) as usize;
+    let boundary = if n > 2 * (w_ma + w_cc + 1) {
+        Boundary::FillBoundary
+    } else {
+        Boundary::Padding
+    };
+    Ccma {
+        w_ma,
+        w_cc,
+        boundary,
+        ..Ccma::default()
+    }
+}
+
+/// Inner-loop steps of the corrected filter over `m` points with half-widths `a` and `c`: the
+/// moving average's kernel taps, the shrink ratio's cosine terms and the correction's taps.
+fn filter_steps(m: usize, a: usize, c: usize) -> f64 {
+    let averaged = m.saturating_sub(2 * a) as f64;
+    let out = m.saturating_sub(2 * (a + c + 1)) as f64;
+    averaged * (2 * a + 1) as f64 + averaged * a as f64 + out * (2 * c + 1) as f64
+}
+
+/// Inner-loop steps [`smooth_tracks`] spends on a segment of `n` points sampled every `dt_s`
+/// (see [`filter_steps`]), the `fill_boundary` step-down included: its last points are each
+/// smoothed by a filter of their own, which makes the boundary cubic in the window.
+pub fn segment_steps(n: usize, dt_s: f64, ma_s: f64, cc_s: f64) -> f64 {
+    if n < 3 {
+        return 0.0;
+    }
+    let p = segment_filter(n, dt_s, ma_s, cc_s);
+    let w = p.w_ma + p.w_cc + 1;
+    match p.boundary {
+        Boundary::FillBoundary => {
+            let edges: f64 = descending_widths(p.w_ma, p.w_cc)
+                .iter()
+                .enumerate()
+                .filter(|&(k, _)| w - 1 - k > 0)
+                .map(|(k, &(a, c))| {
+                    if a == 0 {
+                        3.0
+                    } else {
+                        filter_steps(2 * (w - 1 - k) + 1, a, c)
+                    }
+                })
+                .sum();
+            filter_steps(n, p.w_ma, p.w_cc) + 2.0 * edges
+        }
+        _ => filter_steps(n + 2 * w, p.w_ma, p.w_cc),
+    }
+}
+
 /// Smooths every segment of every resampled track with CCMA, half-widths given in seconds and
 /// rounded to samples of each segment's grid. Segments too short for the full filter are
 /// smoothed with `padding`, which works on any length of 3 or more.
+///
+/// # Errors
+/// [`Cancelled`] once `cancel` is raised.
 pub fn smooth_tracks(
     tracks: &[crate::resample::Resampled],
     ma_s: f64,
     cc_s: f64,
-) -> Vec<crate::resample::Resampled> {
-    tracks
-        .iter()
-        .map(|tr| crate::resample::Resampled {
+    cancel: Cancel<'_>,
+) -> Result<Vec<crate::resample::Resampled>, Cancelled> {
+    let mut out = Vec::with_capacity(tracks.len());
+    for tr in tracks {
+        let mut segments = Vec::with_capacity(tr.segments.len());
+        for seg in &tr.segments {
+            let p = segment_filter(seg.points.len(), seg.dt_s, ma_s, cc_s);
+            let points = match ccma_until(&seg.points, &p, cancel) {
+                Ok(points) => points,
+                Err(SmoothError::Cancelled) => return Err(Cancelled),
+                Err(_) => seg.points.clone(),
+            };
+            segments.push(crate::resample::Segment {
+                points,
+                ..seg.clone()
+            });
+        }
+        out.push(crate::resample::Resampled {
             id: tr.id.clone(),
-            segments: tr
-                .segments
-                .iter()
-                .map(|seg| {
-                    // A window wider than the segment averages the whole segment either way:
-                    // the widths stop at its length, so the kernels stay as small as the data.
-                    let n = seg.points.len();
-                    let w_ma = ((ma_s / seg.dt_s).round().min(n as f64) as usize).max(1);
-                    let w_cc = (cc_s / seg.dt_s).round().min(n as f64) as usize;
-                    let boundary = if seg.points.len() > 2 * (w_ma + w_cc + 1) {
-                        Boundary::FillBoundary
-                    } else {
-                        Boundary::Padding
-                    };
-                    let p = Ccma {
-                        w_ma,
-                        w_cc,
-                        boundary,
-                        ..Ccma::default()
-                    };
-                    let points = ccma(&seg.points, &p).unwrap_or_else(|_| seg.points.clone());
-                    crate::resample::Segment {
-                        points,
-                        ..seg.clone()
-                    }
-                })
-                .collect(),
-        })
-        .collect()
+            segments,
+        });
+    }
+    Ok(out)
 }
 
 #[cfg(test)]

@@ -20,6 +20,13 @@ pub fn slow_params(window_s: f64) -> Value {
     json!({"resample_hz": 100, "smooth_ma_s": window_s, "smooth_cc_s": window_s})
 }
 
+/// Parameters under every bound and the compute budget that keep 10 s or more of a 9-drone
+/// flight in the smoothing stage for most of a minute (longer unoptimised): 1 kHz and
+/// half-second windows, whose boundaries dominate.
+pub fn minutes_params() -> Value {
+    json!({"resample_hz": 1000, "smooth_ma_s": 0.5, "smooth_cc_s": 0.5})
+}
+
 /// A simulated flight written by the binary: the track file's path.
 pub fn simulate(dir: &Path, extra: &[&str]) -> PathBuf {
     let out = dir.join("sim");
