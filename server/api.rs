@@ -367,15 +367,31 @@ async fn read_form(app: &AppState, request: Request) -> Result<Form, ApiError> {
                 form.file = Some((saved, format));
             }
             "params" | "truth" => {
-                let text = field.text().await.map_err(|e| multipart_error(e, limit))?;
-                if text.len() > MAX_JSON_BYTES {
-                    return Err(ApiError::TooLarge(MAX_JSON_BYTES as u64));
-                }
-                if name == "params" {
-                    form.params = Some(text);
+                let slot = if name == "params" {
+                    &mut form.params
                 } else {
-                    form.truth = Some(text);
+                    &mut form.truth
+                };
+                if slot.is_some() {
+                    return Err(ApiError::BadRequest(format!(
+                        "multipart body: more than one {name} part"
+                    )));
                 }
+                // Read no more than a JSON part may hold, whatever the body's limit.
+                let mut field = field;
+                let mut bytes = Vec::new();
+                while let Some(chunk) =
+                    field.chunk().await.map_err(|e| multipart_error(e, limit))?
+                {
+                    if bytes.len() + chunk.len() > MAX_JSON_BYTES {
+                        return Err(ApiError::TooLarge(MAX_JSON_BYTES as u64));
+                    }
+                    bytes.extend_from_slice(&chunk);
+                }
+                let text = String::from_utf8(bytes).map_err(|_| {
+                    ApiError::BadRequest(format!("multipart body: the {name} part is not UTF-8"))
+                })?;
+                *slot = Some(text);
             }
             other => {
                 return Err(ApiError::BadRequest(format!(

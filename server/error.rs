@@ -63,6 +63,22 @@ pub struct Problem {
     pub detail: String,
 }
 
+/// Longest problem detail (or stored job error) sent back, bytes: a message that quotes a
+/// client's input never echoes megabytes of it.
+pub const MAX_DETAIL_BYTES: usize = 400;
+
+/// `text` cut to at most about `max` bytes at a character boundary, saying how long it was.
+pub fn cut(text: &str, max: usize) -> String {
+    if text.len() <= max {
+        return text.to_string();
+    }
+    let mut end = max;
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}… ({} bytes in all)", &text[..end], text.len())
+}
+
 impl ApiError {
     /// The HTTP status and the problem's short name.
     pub fn status_code(&self) -> (StatusCode, &'static str) {
@@ -83,12 +99,12 @@ impl ApiError {
         }
     }
 
-    /// The problem body the client sees.
+    /// The problem body the client sees; its detail is cut to [`MAX_DETAIL_BYTES`].
     pub fn problem(&self) -> Problem {
         let (status, slug) = self.status_code();
         let detail = match self {
             ApiError::Internal(_) => "the server failed; the cause is in its log".to_string(),
-            other => other.to_string(),
+            other => cut(&other.to_string(), MAX_DETAIL_BYTES),
         };
         Problem {
             kind: format!("urn:swarmtopo:problem:{slug}"),

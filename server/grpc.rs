@@ -126,7 +126,7 @@ impl Grpc {
 }
 
 fn invalid(message: String) -> Status {
-    Status::invalid_argument(message)
+    Status::invalid_argument(crate::error::cut(&message, crate::error::MAX_DETAIL_BYTES))
 }
 
 /// One point of a chunk, from its rows or its columns.

@@ -19,6 +19,7 @@ use tokio::sync::{Notify, watch};
 use tokio::task::JoinSet;
 
 use crate::analyze::{InputError, report_from_bytes};
+use crate::error::{MAX_DETAIL_BYTES, cut};
 use crate::metrics::Metrics;
 use crate::store::{Beat, Claimed, Outcome, Store, new_id};
 use swarmtopo_pipeline::vision::DetectorKind;
@@ -175,7 +176,10 @@ impl Worker {
                 };
                 ("succeeded", Some(o))
             }
-            Finished::Failed(error) => ("failed", Some(Outcome::Failed(error.clone()))),
+            Finished::Failed(error) => (
+                "failed",
+                Some(Outcome::Failed(cut(error, MAX_DETAIL_BYTES))),
+            ),
             Finished::Stopped(StopReason::Client) => ("cancelled", Some(Outcome::Cancelled)),
             Finished::Stopped(StopReason::Shutdown) => ("requeued", Some(Outcome::Requeued)),
             Finished::Stopped(StopReason::LeaseLost) => ("lease_lost", None),

@@ -217,3 +217,81 @@ async fn shutdown_stops_a_running_job_inside_its_stage() {
     assert_eq!(back["attempts"], 0, "{back}");
     s.stop().await;
 }
+
+/// Valid-looking but huge: a header of a million columns, a 10 MB parameter, repeated form
+/// parts. Each gets its 4xx at once, with a short answer, and nothing is stored.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn huge_headers_strings_and_repeated_parts_get_short_refusals() {
+    let dir = TempDir::new().unwrap();
+    let tracks = simulate(dir.path(), &["--duration", "30"]);
+    let data = dir.path().join("data");
+    let s = Server::start(&data, &["--workers", "1"]).await;
+
+    // A million distinct column names (7 MB): once compared pairwise, for hours.
+    let mut wide: Vec<u8> = (0..1_000_000)
+        .map(|i| format!("c{i}"))
+        .collect::<Vec<_>>()
+        .join(",")
+        .into_bytes();
+    wide.extend_from_slice(b"\n0\n");
+    let p = assert_problem(
+        s.upload(wide, "text/csv").await,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "1000000 columns, more than the 256 accepted",
+    )
+    .await;
+    assert!(p["detail"].as_str().unwrap().len() < 500, "{p}");
+
+    // A 10 MB value: refused, and not echoed back whole.
+    let rec = s.upload_ok(&tracks).await;
+    let huge = "9".repeat(10 << 20);
+    let r = s
+        .submit(
+            json!({"recording_id": rec["id"], "params": {"tau": huge}}),
+            None,
+        )
+        .await;
+    let p = assert_problem(r, StatusCode::UNPROCESSABLE_ENTITY, "tau").await;
+    let detail = p["detail"].as_str().unwrap();
+    assert!(
+        detail.len() <= 600 && detail.contains("bytes in all"),
+        "{} bytes",
+        detail.len()
+    );
+
+    // Two params (or truth) parts in one one-shot submission: which one counts is not guessed.
+    for part in ["params", "truth"] {
+        let form = reqwest::multipart::Form::new()
+            .part(
+                "file",
+                reqwest::multipart::Part::bytes(std::fs::read(&tracks).unwrap())
+                    .file_name("tracks.csv"),
+            )
+            .text(part, "{}")
+            .text(part, "{}");
+        let r = s
+            .http
+            .post(s.url("/v1/jobs"))
+            .multipart(form)
+            .send()
+            .await
+            .unwrap();
+        assert_problem(
+            r,
+            StatusCode::BAD_REQUEST,
+            &format!("more than one {part} part"),
+        )
+        .await;
+    }
+    assert_eq!(
+        s.json("/v1/jobs").await["items"],
+        json!([]),
+        "no job stored"
+    );
+    assert_eq!(
+        files_in(&data.join("recordings")),
+        1,
+        "only the good recording"
+    );
+    s.stop().await;
+}

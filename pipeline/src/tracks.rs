@@ -111,16 +111,36 @@ pub struct ParseLimits {
     pub max_rows: usize,
     /// Most distinct drone labels accepted.
     pub max_drones: usize,
+    /// Most columns in a CSV header, or keys in an NDJSON object.
+    pub max_columns: usize,
 }
 
 impl Default for ParseLimits {
-    /// 20 million rows (a 50-drone swarm at 30 Hz for over three hours) and 1000 drones.
+    /// 20 million rows (a 50-drone swarm at 30 Hz for over three hours), 1000 drones and 256
+    /// columns.
     fn default() -> Self {
         ParseLimits {
             max_rows: 20_000_000,
             max_drones: 1000,
+            max_columns: 256,
         }
     }
+}
+
+/// Longest piece of the input an error message repeats, in characters.
+const SHOWN_CHARS: usize = 120;
+
+/// `text` as an error message shows it: cut to [`SHOWN_CHARS`] characters, with how long it was.
+fn shown(text: &str) -> String {
+    match text.char_indices().nth(SHOWN_CHARS) {
+        None => text.to_string(),
+        Some((end, _)) => format!("{}… ({} bytes in all)", &text[..end], text.len()),
+    }
+}
+
+/// Column names or keys as an error message lists them: comma-separated, cut short.
+fn listed<'a>(names: impl IntoIterator<Item = &'a str>) -> String {
+    shown(&names.into_iter().collect::<Vec<_>>().join(","))
 }
 
 /// Why a track stream was refused. Lines are 1-based.
@@ -223,6 +243,16 @@ pub enum TrackParseError {
         /// The first row past it.
         line: usize,
     },
+    /// More columns or keys than [`ParseLimits::max_columns`].
+    #[error("line {line}: {found} columns, more than the {limit} accepted")]
+    TooManyColumns {
+        /// The header's line, or the NDJSON object's.
+        line: usize,
+        /// Columns found.
+        found: usize,
+        /// The cap.
+        limit: usize,
+    },
     /// More distinct labels than [`ParseLimits::max_drones`].
     #[error("line {line}: more than {limit} distinct drones")]
     TooManyDrones {
@@ -292,6 +322,13 @@ pub fn parse_csv(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, TrackP
         Some(r) => r.map_err(csv_error)?,
         None => return Err(TrackParseError::Empty),
     };
+    if header.len() > limits.max_columns {
+        return Err(TrackParseError::TooManyColumns {
+            line: 1,
+            found: header.len(),
+            limit: limits.max_columns,
+        });
+    }
     let names: Vec<String> = header
         .iter()
         .map(|f| {
@@ -302,12 +339,13 @@ pub fn parse_csv(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, TrackP
         .collect::<Result<_, _>>()?;
     if names.iter().all(|n| n.parse::<f64>().is_ok()) {
         return Err(TrackParseError::MissingHeader {
-            found: names.join(","),
+            found: listed(names.iter().map(String::as_str)),
         });
     }
-    for (i, n) in names.iter().enumerate() {
-        if !n.is_empty() && names[..i].contains(n) {
-            return Err(TrackParseError::DuplicateColumn { column: n.clone() });
+    let mut seen = std::collections::HashSet::with_capacity(names.len());
+    for n in &names {
+        if !n.is_empty() && !seen.insert(n.as_str()) {
+            return Err(TrackParseError::DuplicateColumn { column: shown(n) });
         }
     }
     let column = |name: &str| names.iter().position(|n| n == name);
@@ -316,7 +354,7 @@ pub fn parse_csv(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, TrackP
         *slot = column(name).ok_or_else(|| TrackParseError::MissingColumn {
             line: 1,
             column: name,
-            found: names.join(","),
+            found: listed(names.iter().map(String::as_str)),
         })?;
     }
     let id_col = column("id");
@@ -382,6 +420,13 @@ pub fn parse_ndjson(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, Tra
                 message: "expected a JSON object with keys t, id, x, y, z".into(),
             });
         };
+        if map.len() > limits.max_columns {
+            return Err(TrackParseError::TooManyColumns {
+                line,
+                found: map.len(),
+                limit: limits.max_columns,
+            });
+        }
         let mut values = [0.0f64; 4];
         for (value, name) in values.iter_mut().zip(NUMERIC) {
             *value = match map.get(name) {
@@ -396,17 +441,17 @@ pub fn parse_ndjson(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, Tra
                     return Err(TrackParseError::NotANumber {
                         line,
                         field: name,
-                        value: match other {
+                        value: shown(&match other {
                             serde_json::Value::String(s) => s.clone(),
                             v => v.to_string(),
-                        },
+                        }),
                     });
                 }
                 None => {
                     return Err(TrackParseError::MissingColumn {
                         line,
                         column: name,
-                        found: map.keys().cloned().collect::<Vec<_>>().join(","),
+                        found: listed(map.keys().map(String::as_str)),
                     });
                 }
             };
@@ -420,7 +465,7 @@ pub fn parse_ndjson(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, Tra
             Some(other) => {
                 return Err(TrackParseError::BadId {
                     line,
-                    value: other.to_string(),
+                    value: shown(&other.to_string()),
                 });
             }
         };
@@ -435,7 +480,7 @@ fn number(text: &str, line: usize, field: &'static str) -> Result<f64, TrackPars
     let v: f64 = text.parse().map_err(|_| TrackParseError::NotANumber {
         line,
         field,
-        value: text.to_string(),
+        value: shown(text),
     })?;
     if v.is_finite() {
         Ok(v)
@@ -443,7 +488,7 @@ fn number(text: &str, line: usize, field: &'static str) -> Result<f64, TrackPars
         Err(TrackParseError::NotFinite {
             line,
             field,
-            value: text.to_string(),
+            value: shown(text),
         })
     }
 }
@@ -751,6 +796,7 @@ mod tests {
         let limits = ParseLimits {
             max_rows: 2,
             max_drones: 10,
+            ..ParseLimits::default()
         };
         let err =
             parse_tracks(b"t,id,x,y,z\n0,1,0,0,0\n1,1,0,0,0\n2,1,0,0,0\n", limits).unwrap_err();
@@ -758,6 +804,7 @@ mod tests {
         let limits = ParseLimits {
             max_rows: 100,
             max_drones: 2,
+            ..ParseLimits::default()
         };
         let err = parse_tracks(
             b"t,id,x,y,z\n0,1,0,0,0\n0,2,0,0,0\n1,2,0,0,0\n0,3,0,0,0\n",
@@ -765,6 +812,61 @@ mod tests {
         )
         .unwrap_err();
         assert_eq!(err, TrackParseError::TooManyDrones { limit: 2, line: 5 });
+    }
+
+    #[test]
+    fn wide_headers_are_refused_in_linear_time_and_echoes_are_cut_short() {
+        // 200 000 distinct column names: refused by count, not compared pairwise.
+        let mut wide: Vec<u8> = (0..200_000)
+            .map(|i| format!("c{i}"))
+            .collect::<Vec<_>>()
+            .join(",")
+            .into_bytes();
+        wide.extend_from_slice(b"\n0\n");
+        let err = parse_tracks(&wide, ParseLimits::default()).unwrap_err();
+        assert_eq!(
+            err,
+            TrackParseError::TooManyColumns {
+                line: 1,
+                found: 200_000,
+                limit: 256
+            }
+        );
+        let keys: String = (0..1000).map(|i| format!("\"k{i}\":1,")).collect();
+        let json = format!("{{{keys}\"t\":0,\"id\":1,\"x\":0,\"y\":0,\"z\":0}}\n");
+        let err = parse_tracks(json.as_bytes(), ParseLimits::default()).unwrap_err();
+        assert!(
+            matches!(err, TrackParseError::TooManyColumns { found: 1005, .. }),
+            "{err}"
+        );
+        // Under the cap, a duplicate is still found (by a set, once per name).
+        let mut header: Vec<String> = (0..250).map(|i| format!("c{i}")).collect();
+        header.push("c7".into());
+        let text = format!("{},t,id,x,y,z\n", header.join(","));
+        let err = parse_tracks(text.as_bytes(), ParseLimits::default()).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "line 1: column \"c7\" appears twice in the header"
+        );
+        // A 1 MB field is named, not repeated whole.
+        let long = "9".repeat(1 << 20);
+        let text = format!("t,id,x,y,z\n0,a,{long}x,0,0\n");
+        let message = parse_tracks(text.as_bytes(), ParseLimits::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            message.starts_with("line 2, field \"x\": \"999"),
+            "{message:.200}"
+        );
+        assert!(
+            message.len() < 300 && message.contains("1048577 bytes in all"),
+            "{message}"
+        );
+        let header = format!("{},x,y,z\n0,0,0\n", "q".repeat(1 << 20));
+        let message = parse_tracks(header.as_bytes(), ParseLimits::default())
+            .unwrap_err()
+            .to_string();
+        assert!(message.len() < 300, "{message}");
     }
 
     #[test]
