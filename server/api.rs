@@ -16,8 +16,10 @@ use axum::{Json, Router};
 use serde::Deserialize;
 use serde_json::{Value, json};
 use sha2::{Digest as _, Sha256};
+use swarmtopo_pipeline::tracks::{csv_field, spreadsheet_safe};
 use swarmtopo_pipeline::{Topology, Truth};
 use tokio::sync::{Notify, watch};
+use tower_http::timeout::TimeoutBody;
 use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::{IntoParams, OpenApi, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
@@ -59,6 +61,8 @@ pub struct ApiSettings {
     pub memory_budget_bytes: u64,
     /// Longest one LiveAnalyze update may run (none: no limit).
     pub job_timeout: Option<std::time::Duration>,
+    /// Longest a REST request's body may go without sending data.
+    pub body_timeout: std::time::Duration,
 }
 
 /// What every handler sees.
@@ -125,6 +129,7 @@ impl AppState {
 /// and request counting over all of it.
 pub fn router(state: AppState, grpc: Router) -> Router {
     let upload_limit = DefaultBodyLimit::max(state.settings.max_upload_bytes as usize + (1 << 20));
+    let body_timeout = state.settings.body_timeout;
     let uploads = OpenApiRouter::new()
         .routes(routes!(upload_recording))
         .routes(routes!(submit_job))
@@ -177,6 +182,13 @@ pub fn router(state: AppState, grpc: Router) -> Router {
         axum::routing::get(|| page(PAGE_CSS, "text/css; charset=utf-8")),
     )
     .with_state(state.clone())
+    // REST bodies come whole or not at all: a pause this long ends the request. (gRPC streams
+    // may pause between messages, so the layer stops here.)
+    .layer(middleware::map_request(
+        move |request: Request| async move {
+            request.map(|body| Body::new(TimeoutBody::new(body_timeout, body)))
+        },
+    ))
     .merge(grpc)
     // After the merge, so that an unknown path is a REST 404, not a gRPC status.
     .fallback(|| async { ApiError::NotFound("no such route".to_string()) })
@@ -327,7 +339,10 @@ fn multipart_error(e: axum::extract::multipart::MultipartError, limit: u64) -> A
     if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
         ApiError::TooLarge(limit)
     } else {
-        e.into()
+        match ApiError::body_broke(&e) {
+            timeout @ ApiError::RequestTimeout(_) => timeout,
+            _ => e.into(),
+        }
     }
 }
 
@@ -933,7 +948,12 @@ async fn get_turns(
         for t in &turns {
             out.push_str(&format!(
                 "{},{:.3},{:.3},{:.3},{:.3},{:.1}\n",
-                t.drone, t.t, t.x, t.y, t.z, t.angle_deg
+                csv_field(&spreadsheet_safe(&t.drone)),
+                t.t,
+                t.x,
+                t.y,
+                t.z,
+                t.angle_deg
             ));
         }
         return Ok(([(header::CONTENT_TYPE, "text/csv")], out).into_response());
@@ -1100,8 +1120,8 @@ async fn readyz(State(app): State<AppState>) -> Result<Json<Value>, ApiError> {
         return Err(ApiError::Unavailable("shutting down".to_string()));
     }
     app.store
-        .ping()
+        .check_ready()
         .await
-        .map_err(|e| ApiError::Unavailable(format!("the database does not answer: {e}")))?;
+        .map_err(|e| ApiError::Unavailable(format!("not ready: {e}")))?;
     Ok(Json(json!({"status": "ready"})))
 }

@@ -38,6 +38,12 @@ pub enum ApiError {
     /// The body is well-formed but its content is wrong (names what and where).
     #[error("{0}")]
     Invalid(String),
+    /// The client stopped sending its request part-way.
+    #[error("{0}")]
+    RequestTimeout(String),
+    /// The disk is full: the request could not be stored.
+    #[error("{0}")]
+    InsufficientStorage(String),
     /// Too many jobs are waiting; retry after this many seconds.
     #[error("the job queue is full; retry in {0} s")]
     QueueFull(u64),
@@ -93,7 +99,11 @@ impl ApiError {
                 (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported-media-type")
             }
             ApiError::Invalid(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid"),
+            ApiError::RequestTimeout(_) => (StatusCode::REQUEST_TIMEOUT, "request-timeout"),
             ApiError::QueueFull(_) => (StatusCode::TOO_MANY_REQUESTS, "queue-full"),
+            ApiError::InsufficientStorage(_) => {
+                (StatusCode::INSUFFICIENT_STORAGE, "insufficient-storage")
+            }
             ApiError::Unavailable(_) => (StatusCode::SERVICE_UNAVAILABLE, "unavailable"),
             ApiError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
         }
@@ -144,8 +154,53 @@ impl IntoResponse for ApiError {
     }
 }
 
+impl ApiError {
+    /// A request body that broke off: 408 when it went silent past the body timeout, else 400.
+    pub fn body_broke(e: &(dyn std::error::Error + 'static)) -> ApiError {
+        let mut cause: Option<&(dyn std::error::Error + 'static)> = Some(e);
+        while let Some(c) = cause {
+            if c.is::<tower_http::timeout::TimeoutError>() {
+                return ApiError::RequestTimeout(
+                    "the body stopped arriving for longer than the body timeout \
+                     (--body-timeout-secs)"
+                        .to_string(),
+                );
+            }
+            cause = c.source();
+        }
+        ApiError::BadRequest(format!("reading the body: {e}"))
+    }
+}
+
+/// The message a full disk gets: the client may retry once space is freed.
+const DISK_FULL: &str = "the server's disk is full: nothing was stored; retry once space is freed";
+
+/// Whether an I/O error says the disk is full.
+pub fn is_disk_full(e: &std::io::Error) -> bool {
+    e.kind() == std::io::ErrorKind::StorageFull || e.raw_os_error() == Some(ENOSPC)
+}
+
+/// `ENOSPC` on Linux and the BSDs.
+const ENOSPC: i32 = 28;
+
+impl ApiError {
+    /// A failed write to `path`: 507 when the disk is full, else internal.
+    pub fn io(path: &std::path::Path, e: &std::io::Error) -> ApiError {
+        if is_disk_full(e) {
+            tracing::error!(path = %path.display(), "disk full");
+            ApiError::InsufficientStorage(DISK_FULL.to_string())
+        } else {
+            ApiError::Internal(format!("{}: {e}", path.display()))
+        }
+    }
+}
+
 impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
+        if e.is_disk_full() {
+            tracing::error!(error = %e, "disk full");
+            return ApiError::InsufficientStorage(DISK_FULL.to_string());
+        }
         ApiError::Internal(e.to_string())
     }
 }
@@ -200,7 +255,10 @@ impl From<ApiError> for tonic::Status {
             ApiError::NotFound(_) => Code::NotFound,
             ApiError::MethodNotAllowed => Code::Unimplemented,
             ApiError::Conflict(_) => Code::FailedPrecondition,
-            ApiError::TooLarge(_) | ApiError::QueueFull(_) => Code::ResourceExhausted,
+            ApiError::TooLarge(_) | ApiError::QueueFull(_) | ApiError::InsufficientStorage(_) => {
+                Code::ResourceExhausted
+            }
+            ApiError::RequestTimeout(_) => Code::DeadlineExceeded,
             ApiError::Unavailable(_) => Code::Unavailable,
             ApiError::Internal(cause) => {
                 tracing::error!(%cause, "call failed");
@@ -208,5 +266,35 @@ impl From<ApiError> for tonic::Status {
             }
         };
         tonic::Status::new(code, e.problem().detail)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_disk_is_507_and_other_failures_are_500() {
+        let path = std::path::Path::new("/data/tmp/upload_1");
+        let full = ApiError::io(path, &std::io::Error::from_raw_os_error(ENOSPC));
+        assert_eq!(full.status_code().0, StatusCode::INSUFFICIENT_STORAGE);
+        assert!(full.problem().detail.contains("disk is full"));
+        let other = ApiError::io(path, &std::io::Error::from_raw_os_error(5));
+        assert_eq!(other.status_code().0, StatusCode::INTERNAL_SERVER_ERROR);
+        assert!(
+            !other.problem().detail.contains("/data"),
+            "causes stay in the log"
+        );
+    }
+
+    #[test]
+    fn long_details_are_cut_at_a_character_boundary() {
+        let text = "é".repeat(1000);
+        let c = cut(&text, MAX_DETAIL_BYTES);
+        assert!(
+            c.len() < MAX_DETAIL_BYTES + 40 && c.ends_with("(2000 bytes in all)"),
+            "{c}"
+        );
+        assert_eq!(cut("short", MAX_DETAIL_BYTES), "short");
     }
 }

@@ -13,6 +13,7 @@ pub mod clock;
 pub mod error;
 pub mod experiments;
 pub mod grpc;
+pub mod http;
 pub mod metrics;
 pub mod model;
 pub mod serve;

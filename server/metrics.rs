@@ -10,6 +10,11 @@ use std::time::Duration;
 /// Requests by (method, route, status): count and seconds spent.
 type RequestCounts = BTreeMap<(String, String, u16), (u64, f64)>;
 
+/// Methods counted under their own name.
+const KNOWN_METHODS: [&str; 9] = [
+    "GET", "HEAD", "POST", "PUT", "DELETE", "CONNECT", "OPTIONS", "TRACE", "PATCH",
+];
+
 /// The process's counters.
 #[derive(Debug, Default)]
 pub struct Metrics {
@@ -20,8 +25,14 @@ pub struct Metrics {
 }
 
 impl Metrics {
-    /// Counts a request: method, route template (e.g. `/v1/jobs/{id}`), status, duration.
+    /// Counts a request: method, route template (e.g. `/v1/jobs/{id}`), status, duration. A
+    /// method outside the standard ones counts as `other`, so no client can grow the label set.
     pub fn request(&self, method: &str, route: &str, status: u16, took: Duration) {
+        let method = KNOWN_METHODS
+            .iter()
+            .find(|m| **m == method)
+            .copied()
+            .unwrap_or("other");
         if let Ok(mut m) = self.requests.lock() {
             let e = m
                 .entry((method.to_string(), route.to_string(), status))
@@ -105,5 +116,25 @@ impl Metrics {
             );
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn made_up_methods_share_one_label() {
+        let m = Metrics::default();
+        for i in 0..1000 {
+            m.request(&format!("X{i}"), "unmatched", 405, Duration::ZERO);
+        }
+        m.request("GET", "/healthz", 200, Duration::ZERO);
+        let text = m.render(&BTreeMap::new(), 1);
+        assert!(text.contains(
+            "swarmtopo_http_requests_total{method=\"other\",route=\"unmatched\",status=\"405\"} 1000"
+        ));
+        assert!(text.contains("method=\"GET\""));
+        assert!(!text.contains("X1"), "{text}");
     }
 }

@@ -13,6 +13,7 @@ use tokio::net::TcpListener;
 use tokio::sync::watch;
 
 use crate::api::{ApiSettings, AppState, router};
+use crate::http::HttpLimits;
 use crate::metrics::Metrics;
 use crate::store::Store;
 use crate::worker::{self, PoolSettings};
@@ -73,6 +74,17 @@ pub struct ServeArgs {
     /// Most LiveAnalyze streams at once; more are refused with RESOURCE_EXHAUSTED.
     #[arg(long, env = "SWARMTOPO_MAX_LIVE_STREAMS", default_value_t = 8)]
     pub max_live_streams: usize,
+    /// Seconds a client has to send its first bytes and each request's headers; an idle
+    /// HTTP/1.1 connection is closed after it too.
+    #[arg(long, env = "SWARMTOPO_HEADER_TIMEOUT_SECS", default_value_t = 10.0)]
+    pub header_timeout_secs: f64,
+    /// Seconds a REST request's body may go without sending data (a stalled upload gets 408).
+    #[arg(long, env = "SWARMTOPO_BODY_TIMEOUT_SECS", default_value_t = 30.0)]
+    pub body_timeout_secs: f64,
+    /// Most connections open at once; past it new connections are closed at once (keep the
+    /// process's file-descriptor limit above it).
+    #[arg(long, env = "SWARMTOPO_MAX_CONNECTIONS", default_value_t = 1000)]
+    pub max_connections: usize,
     /// Log filter (tracing's env-filter syntax, e.g. `info` or `swarmtopo=debug`).
     #[arg(long, env = "SWARMTOPO_LOG", default_value = "info")]
     pub log: String,
@@ -103,6 +115,19 @@ impl ServeArgs {
             self.analysis_memory_mib >= 1,
             "--analysis-memory-mib must be at least 1"
         );
+        for (name, secs) in [
+            ("--header-timeout-secs", self.header_timeout_secs),
+            ("--body-timeout-secs", self.body_timeout_secs),
+        ] {
+            anyhow::ensure!(
+                secs.is_finite() && secs >= 0.1,
+                "{name} must be at least 0.1, got {secs}"
+            );
+        }
+        anyhow::ensure!(
+            self.max_connections >= 1,
+            "--max-connections must be at least 1"
+        );
         anyhow::ensure!(self.max_queued >= 1, "--max-queued must be at least 1");
         anyhow::ensure!(self.max_attempts >= 1, "--max-attempts must be at least 1");
         anyhow::ensure!(
@@ -130,6 +155,9 @@ impl ServeArgs {
         })
     }
 }
+
+/// How long connections get to close past the shutdown grace.
+const DRAIN_MARGIN: Duration = Duration::from_secs(5);
 
 /// Serves until `shutdown` completes: opens the store (running migrations), starts the
 /// workers, serves HTTP on `listener`; then stops accepting, lets requests in flight finish
@@ -174,6 +202,7 @@ pub async fn run(
             read_token: args.read_token.clone(),
             memory_budget_bytes: args.analysis_memory_mib << 20,
             job_timeout: args.job_timeout(),
+            body_timeout: Duration::from_secs_f64(args.body_timeout_secs),
         },
         pool.wake,
         metrics,
@@ -189,18 +218,23 @@ pub async fn run(
         workers,
         "serving"
     );
-    let mut http_stop = stop_rx.clone();
-    let server = axum::serve(listener, app)
-        .with_graceful_shutdown(async move {
-            let _ = http_stop.wait_for(|s| *s).await;
-        })
-        .into_future();
+    let server = crate::http::serve(
+        listener,
+        app,
+        HttpLimits {
+            header_timeout: Duration::from_secs_f64(args.header_timeout_secs),
+            max_connections: args.max_connections,
+            // Requests in flight may wait on jobs that get the grace period.
+            drain: Duration::from_secs_f64(args.shutdown_grace_secs) + DRAIN_MARGIN,
+        },
+        stop_rx.clone(),
+    );
     let signal = tokio::spawn(async move {
         shutdown.await;
         tracing::info!("shutting down: running jobs get their grace period");
         let _ = stop_tx.send(true);
     });
-    server.await.context("serving HTTP")?;
+    server.await;
     while let Some(done) = tasks.join_next().await {
         if let Err(e) = done {
             tracing::error!(error = %e, "a worker ended abnormally");

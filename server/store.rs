@@ -54,6 +54,22 @@ pub enum StoreError {
     },
 }
 
+impl StoreError {
+    /// Whether the disk (or the database file's filesystem) is full.
+    pub fn is_disk_full(&self) -> bool {
+        match self {
+            // SQLITE_FULL, and SQLITE_IOERR_WRITE as it reports ENOSPC on some systems.
+            StoreError::Sql(sqlx::Error::Database(db)) => {
+                matches!(db.code().as_deref(), Some("13")) || db.message().contains("disk is full")
+            }
+            StoreError::Sql(sqlx::Error::Io(e)) | StoreError::Io { source: e, .. } => {
+                crate::error::is_disk_full(e)
+            }
+            _ => false,
+        }
+    }
+}
+
 /// The store's result.
 pub type StoreResult<T> = Result<T, StoreError>;
 
@@ -426,6 +442,30 @@ impl Store {
     pub async fn ping(&self) -> StoreResult<()> {
         sqlx::query("SELECT 1").execute(&self.pool).await?;
         Ok(())
+    }
+
+    /// Whether the store can take work: the database answers and its file is still in place,
+    /// and the recordings' folder takes a write.
+    ///
+    /// # Errors
+    /// What is wrong, named.
+    pub async fn check_ready(&self) -> StoreResult<()> {
+        self.ping().await?;
+        let db = self.dir.join("swarmtopo.db");
+        tokio::fs::metadata(&db)
+            .await
+            .map_err(|source| StoreError::Io {
+                path: db.clone(),
+                source,
+            })?;
+        // The probe goes where uploads go first: the folder that must take their bytes.
+        let probe = self.tmp_dir().join(new_id("ready"));
+        let wrote = tokio::fs::write(&probe, b"ready").await;
+        let _ = tokio::fs::remove_file(&probe).await;
+        wrote.map_err(|source| StoreError::Io {
+            path: self.tmp_dir(),
+            source,
+        })
     }
 
     /// Stores a recording whose bytes are in place; `true` when it is new, `false` when the same

@@ -115,16 +115,16 @@ impl Format {
 /// bytes (the partial file is removed).
 ///
 /// # Errors
-/// [`ApiError::TooLarge`] past the limit, [`ApiError::BadRequest`] when the body breaks off,
-/// [`ApiError::Internal`] when the disk fails.
+/// [`ApiError::TooLarge`] past the limit, [`ApiError::BadRequest`] when the body breaks off
+/// ([`ApiError::RequestTimeout`] when it goes silent), [`ApiError::InsufficientStorage`] when the
+/// disk is full, [`ApiError::Internal`] when it fails otherwise.
 pub async fn save_stream<S, E>(mut body: S, tmp: &Path, limit: u64) -> Result<TempUpload, ApiError>
 where
     S: Stream<Item = Result<Bytes, E>> + Unpin,
-    E: std::fmt::Display,
+    E: std::error::Error + 'static,
 {
     let path = tmp.join(new_id("upload"));
-    let file = std::fs::File::create(&path)
-        .map_err(|e| ApiError::Internal(format!("{}: {e}", path.display())))?;
+    let file = std::fs::File::create(&path).map_err(|e| ApiError::io(&path, &e))?;
     let mut upload = TempUpload {
         path,
         sha256: String::new(),
@@ -133,7 +133,7 @@ where
     let mut out = std::io::BufWriter::with_capacity(1 << 20, file);
     let mut hasher = Sha256::new();
     while let Some(chunk) = body.next().await {
-        let chunk = chunk.map_err(|e| ApiError::BadRequest(format!("reading the body: {e}")))?;
+        let chunk = chunk.map_err(|e| ApiError::body_broke(&e))?;
         upload.bytes += chunk.len() as u64;
         if upload.bytes > limit {
             drain(&mut body, upload.bytes).await;
@@ -141,15 +141,35 @@ where
         }
         hasher.update(&chunk);
         out.write_all(&chunk)
-            .map_err(|e| ApiError::Internal(format!("{}: {e}", upload.path.display())))?;
+            .map_err(|e| ApiError::io(&upload.path, &e))?;
     }
     let file = out
         .into_inner()
-        .map_err(|e| ApiError::Internal(format!("{}: {e}", upload.path.display())))?;
+        .map_err(|e| ApiError::io(&upload.path, e.error()))?;
     file.sync_all()
-        .map_err(|e| ApiError::Internal(format!("{}: {e}", upload.path.display())))?;
+        .map_err(|e| ApiError::io(&upload.path, &e))?;
     upload.sha256 = hex(&hasher.finalize());
     Ok(upload)
+}
+
+/// Whether the file at `path` holds `bytes` bytes whose SHA-256 is `sha256` (hex).
+pub fn file_holds(path: &Path, sha256: &str, bytes: u64) -> bool {
+    if std::fs::metadata(path).map_or(true, |m| m.len() != bytes) {
+        return false;
+    }
+    let Ok(mut file) = std::fs::File::open(path) else {
+        return false;
+    };
+    let mut hasher = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        match std::io::Read::read(&mut file, &mut buf) {
+            Ok(0) => break,
+            Ok(n) => hasher.update(&buf[..n]),
+            Err(_) => return false,
+        }
+    }
+    hex(&hasher.finalize()) == sha256
 }
 
 /// How much of a body past the limit is still read (and dropped) before the 413 goes out, so a
@@ -250,9 +270,19 @@ pub async fn keep_upload(
     checked: Format,
 ) -> Result<(Recording, bool), ApiError> {
     let target = store.recording_path(&upload.sha256);
-    if !target.exists() {
-        std::fs::rename(&upload.path, &target)
-            .map_err(|e| ApiError::Internal(format!("{}: {e}", target.display())))?;
+    // The same bytes stored before are kept only when they are still whole: a file that went
+    // missing, was cut short or changed on disk is replaced by the upload.
+    let intact = {
+        let (target, sha256, bytes) = (target.clone(), upload.sha256.clone(), upload.bytes);
+        tokio::task::spawn_blocking(move || file_holds(&target, &sha256, bytes))
+            .await
+            .map_err(|e| ApiError::Internal(format!("checking a stored recording: {e}")))?
+    };
+    if !intact {
+        if target.exists() {
+            tracing::warn!(path = %target.display(), "a stored recording was damaged: replaced by the upload");
+        }
+        std::fs::rename(&upload.path, &target).map_err(|e| ApiError::io(&target, &e))?;
         if let Some(dir) = target.parent() {
             std::fs::File::open(dir)
                 .and_then(|d| d.sync_all())

@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use swarmtopo_pipeline::analysis::AnalysisError;
-use swarmtopo_pipeline::tracks::tracks_to_csv;
+use swarmtopo_pipeline::tracks::tracks_to_export_csv;
 use swarmtopo_pipeline::{Params, Truth};
 use tokio::sync::{Notify, watch};
 use tokio::task::JoinSet;
@@ -21,7 +21,8 @@ use tokio::task::JoinSet;
 use crate::analyze::{InputError, report_from_bytes};
 use crate::error::{MAX_DETAIL_BYTES, cut};
 use crate::metrics::Metrics;
-use crate::store::{Beat, Claimed, Outcome, Store, new_id};
+use crate::store::{Beat, Claimed, Outcome, Store, hex, new_id};
+use sha2::{Digest as _, Sha256};
 use swarmtopo_pipeline::vision::DetectorKind;
 
 /// How an idle worker waits between looks at the queue when nothing wakes it.
@@ -188,10 +189,28 @@ impl Worker {
                 Some(Outcome::Failed("ran past the job timeout".to_string())),
             ),
         };
-        let written = match stored {
+        let succeeded = matches!(stored, Some(Outcome::Succeeded { .. }));
+        let mut written = match stored {
             Some(o) => self.store.finish(&job.id, &self.owner, o).await,
             None => Ok(false),
         };
+        // Results that cannot be stored (a full disk) fail the job instead of leaving it
+        // running until its lease runs out and it is run again, to the same end.
+        if let (true, Err(e)) = (succeeded, &written) {
+            tracing::error!(job = %job.id, error = %e, "storing the job's results");
+            let why = if e.is_disk_full() {
+                "the results could not be stored: the server's disk is full".to_string()
+            } else {
+                cut(
+                    &format!("the results could not be stored: {e}"),
+                    MAX_DETAIL_BYTES,
+                )
+            };
+            written = self
+                .store
+                .finish(&job.id, &self.owner, Outcome::Failed(why))
+                .await;
+        }
         match written {
             Ok(true) => {}
             Ok(false) => {
@@ -207,7 +226,29 @@ impl Worker {
         let path = self.store.recording_path(&job.sha256);
         let bytes = match tokio::fs::read(&path).await {
             Ok(b) => b,
-            Err(e) => return Finished::Failed(format!("the recording's bytes are gone: {e}")),
+            Err(e) => {
+                return Finished::Failed(format!(
+                    "the recording's bytes are gone ({e}): upload the recording again to restore them"
+                ));
+            }
+        };
+        // Bytes damaged or changed on disk since the upload are not analysed as if they were it.
+        let expected = job.sha256.clone();
+        let bytes = match tokio::task::spawn_blocking(move || {
+            let intact = hex(&Sha256::digest(&bytes)) == expected;
+            (bytes, intact)
+        })
+        .await
+        {
+            Ok((bytes, true)) => bytes,
+            Ok((_, false)) => {
+                return Finished::Failed(
+                    "the recording's bytes on disk no longer match their SHA-256 (damaged or \
+                     changed since the upload): upload the recording again to repair them"
+                        .to_string(),
+                );
+            }
+            Err(e) => return Finished::Failed(format!("checking the recording: {e}")),
         };
         let params = match params_from_json(&job.params) {
             Ok(p) => Params {
@@ -237,7 +278,7 @@ impl Worker {
                     },
                     &cancel,
                 )?;
-                Ok::<_, InputError>((report, tracks_to_csv(&tracks).into_bytes()))
+                Ok::<_, InputError>((report, tracks_to_export_csv(&tracks).into_bytes()))
             }
         });
         let mut beat = tokio::time::interval((self.settings.lease / 3).min(MAX_BEAT));

@@ -295,3 +295,208 @@ async fn huge_headers_strings_and_repeated_parts_get_short_refusals() {
     );
     s.stop().await;
 }
+
+/// Submits `body` and waits for the job to end: the job.
+async fn submit_and_wait(s: &Server, body: &Value) -> Value {
+    let job = s.submit_ok(body.clone()).await;
+    s.wait_job(job["id"].as_str().unwrap(), is_final).await
+}
+
+/// Reads from `stream` until the server closes it: what it sent. Panics past `within`.
+async fn closed_within(stream: &mut tokio::net::TcpStream, within: std::time::Duration) -> String {
+    use tokio::io::AsyncReadExt as _;
+    let mut got = Vec::new();
+    let read = tokio::time::timeout(within, async {
+        let mut buf = [0u8; 4096];
+        loop {
+            match stream.read(&mut buf).await {
+                Ok(0) | Err(_) => break,
+                Ok(n) => got.extend_from_slice(&buf[..n]),
+            }
+        }
+    })
+    .await;
+    assert!(read.is_ok(), "still open after {within:?}");
+    String::from_utf8_lossy(&got).into_owned()
+}
+
+/// Slow or silent clients and floods of connections: each connection is closed (or answered
+/// 408) within a few seconds, the connection cap holds, made-up methods do not grow
+/// `/metrics`, and the server keeps serving.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn slow_silent_and_flooding_clients_are_cut_off() {
+    use tokio::io::AsyncWriteExt as _;
+    let dir = TempDir::new().unwrap();
+    let s = Server::start(
+        &dir.path().join("data"),
+        &[
+            "--workers",
+            "0",
+            "--header-timeout-secs",
+            "2",
+            "--body-timeout-secs",
+            "1",
+            "--max-connections",
+            "40",
+        ],
+    )
+    .await;
+    let addr = s.base.trim_start_matches("http://").to_string();
+    let connect = || tokio::net::TcpStream::connect(addr.clone());
+    let bound = std::time::Duration::from_secs(10);
+
+    // Silent, slow headers, idle after a request.
+    let mut silent = connect().await.unwrap();
+    closed_within(&mut silent, bound).await;
+    let mut slow = connect().await.unwrap();
+    slow.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n")
+        .await
+        .unwrap();
+    closed_within(&mut slow, bound).await;
+    let mut idle = connect().await.unwrap();
+    idle.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .unwrap();
+    let answer = closed_within(&mut idle, bound).await;
+    assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
+
+    // A body that stops arriving: 408, and nothing stored.
+    let mut stalled = connect().await.unwrap();
+    stalled
+        .write_all(
+            b"POST /v1/recordings HTTP/1.1\r\nHost: x\r\nContent-Type: text/csv\r\n\
+              Content-Length: 100000\r\n\r\nt,id,x,y,z\n0,1,0,0,0\n",
+        )
+        .await
+        .unwrap();
+    let answer = closed_within(&mut stalled, bound).await;
+    assert!(answer.starts_with("HTTP/1.1 408"), "{answer}");
+    assert_eq!(files_in(&s.data.join("recordings")), 0);
+
+    // 200 silent connections against a cap of 40: those past the cap are closed at once, the
+    // rest after the header timeout; then the server answers again.
+    let mut flood = Vec::new();
+    for _ in 0..200 {
+        if let Ok(c) = connect().await {
+            flood.push(c);
+        }
+    }
+    // While the first 40 hold their slots, a new connection is closed unanswered.
+    let mut probe = connect().await.unwrap();
+    let _ = probe
+        .write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await;
+    assert_eq!(
+        closed_within(&mut probe, bound).await,
+        "",
+        "served past the cap"
+    );
+    let mut closed = 0;
+    for c in &mut flood {
+        closed_within(c, bound).await;
+        closed += 1;
+    }
+    assert_eq!(closed, flood.len());
+    let r = s.get("/healthz").await;
+    assert_eq!(r.status(), StatusCode::OK);
+
+    // Made-up methods share one label.
+    for i in 0..50 {
+        let method = reqwest::Method::from_bytes(format!("MADEUP{i}").as_bytes()).unwrap();
+        let _ = s
+            .http
+            .request(method, s.url("/healthz"))
+            .send()
+            .await
+            .unwrap();
+    }
+    let text = s.text("/metrics").await;
+    assert!(!text.contains("MADEUP"), "made-up methods became labels");
+    assert!(text.contains("method=\"other\""), "{text}");
+    s.stop().await;
+}
+
+/// The recording's bytes on disk are the truth the jobs run on: a damaged file is found by its
+/// SHA-256 before any analysis, the same upload repairs it, `/readyz` says when the database
+/// file or the data dir is gone, and exports do not carry formulas into spreadsheets.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn damaged_recordings_are_refused_and_repaired_and_readiness_tells_the_truth() {
+    let dir = TempDir::new().unwrap();
+    let tracks = simulate(dir.path(), &["--duration", "60", "--topology", "star"]);
+    // Drone 3 renamed to a formula a spreadsheet would run.
+    let text = std::fs::read_to_string(&tracks).unwrap();
+    let renamed: String = text
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            if f.len() == 5 && f[1] == "3" {
+                format!("{},=cmd|3,{},{},{}\n", f[0], f[2], f[3], f[4])
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect();
+    let tracks = dir.path().join("renamed.csv");
+    std::fs::write(&tracks, &renamed).unwrap();
+    let data = dir.path().join("data");
+    let s = Server::start(&data, &["--workers", "1"]).await;
+    let rec = s.upload_ok(&tracks).await;
+    let sha = rec["sha256"].as_str().unwrap().to_string();
+    let stored = data.join("recordings").join(&sha);
+    let body = json!({"recording_id": rec["id"]});
+
+    // Changed on disk, size kept: refused before the analysis.
+    let mut bytes = std::fs::read(&stored).unwrap();
+    let last = bytes.len() - 2;
+    bytes[last] = if bytes[last] == b'1' { b'2' } else { b'1' };
+    std::fs::write(&stored, &bytes).unwrap();
+    let job = submit_and_wait(&s, &body).await;
+    assert_eq!(job["state"], "failed", "{job}");
+    assert!(job["error"].as_str().unwrap().contains("SHA-256"), "{job}");
+    // Cut short: the same upload puts the whole file back.
+    std::fs::write(&stored, &bytes[..100]).unwrap();
+    let again = s.upload(std::fs::read(&tracks).unwrap(), "text/csv").await;
+    assert_eq!(again.status(), StatusCode::OK, "the same recording");
+    assert_eq!(std::fs::read(&stored).unwrap(), renamed.as_bytes());
+    let job = submit_and_wait(&s, &body).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let id = job["id"].as_str().unwrap();
+
+    // Exports: the formula is neutralised in the tracks and the turns.
+    let csv = s.text(&format!("/v1/jobs/{id}/tracks")).await;
+    assert!(
+        csv.contains(",'=cmd|3,") && !csv.contains(",=cmd"),
+        "{:.300}",
+        csv
+    );
+    let turns = s.text(&format!("/v1/jobs/{id}/turns?format=csv")).await;
+    assert!(
+        turns.contains("\n'=cmd|3,") && !turns.contains("\n=cmd"),
+        "{turns:.300}"
+    );
+
+    // Readiness: the database file gone, then the data dir's upload folder unusable.
+    assert_eq!(s.get("/readyz").await.status(), StatusCode::OK);
+    let db = data.join("swarmtopo.db");
+    std::fs::rename(&db, data.join("moved.db")).unwrap();
+    assert_problem(
+        s.get("/readyz").await,
+        StatusCode::SERVICE_UNAVAILABLE,
+        "swarmtopo.db",
+    )
+    .await;
+    std::fs::rename(data.join("moved.db"), &db).unwrap();
+    let tmp = data.join("tmp");
+    std::fs::rename(&tmp, data.join("tmp-away")).unwrap();
+    std::fs::write(&tmp, b"not a folder").unwrap();
+    assert_problem(
+        s.get("/readyz").await,
+        StatusCode::SERVICE_UNAVAILABLE,
+        "tmp",
+    )
+    .await;
+    std::fs::remove_file(&tmp).unwrap();
+    std::fs::rename(data.join("tmp-away"), &tmp).unwrap();
+    assert_eq!(s.get("/readyz").await.status(), StatusCode::OK);
+    s.stop().await;
+}

@@ -596,19 +596,45 @@ const XYZ_DECIMALS: usize = 4;
 
 /// Writes labeled tracks as CSV `t,id,x,y,z`, rows ordered by time, then by label.
 pub fn tracks_to_csv(tracks: &Tracks) -> String {
+    write_csv(tracks, |id| csv_field(id).into_owned())
+}
+
+/// [`tracks_to_csv`] for people to open in a spreadsheet: labels are [`spreadsheet_safe`].
+/// (Read back, such a label keeps its apostrophe: exports are for reading, not re-analysis.)
+pub fn tracks_to_export_csv(tracks: &Tracks) -> String {
+    write_csv(tracks, |id| csv_field(&spreadsheet_safe(id)).into_owned())
+}
+
+fn write_csv(tracks: &Tracks, label: impl Fn(&str) -> String) -> String {
     let mut out = String::from("t,id,x,y,z\n");
     for (id, p) in rows_in_time_order(tracks) {
         let _ = writeln!(
             out,
             "{:.T_DECIMALS$},{},{:.XYZ_DECIMALS$},{:.XYZ_DECIMALS$},{:.XYZ_DECIMALS$}",
             p.t,
-            csv_field(id),
+            label(id),
             p.x,
             p.y,
             p.z
         );
     }
     out
+}
+
+/// A cell a spreadsheet would run as a formula (one starting with `=`, `+`, `@`, a tab or a
+/// carriage return, or `-` not starting a number) with an apostrophe put before it, as OWASP
+/// advises for CSV exports; any other text as it is.
+pub fn spreadsheet_safe(text: &str) -> std::borrow::Cow<'_, str> {
+    let risky = match text.chars().next() {
+        Some('=' | '+' | '@' | '\t' | '\r') => true,
+        Some('-') => text.parse::<f64>().is_err(),
+        _ => false,
+    };
+    if risky {
+        format!("'{text}").into()
+    } else {
+        text.into()
+    }
 }
 
 /// Writes labeled tracks as NDJSON, rows ordered by time, then by label.
@@ -667,7 +693,7 @@ fn rows_in_time_order(tracks: &Tracks) -> Vec<(&str, &TrackPoint)> {
 }
 
 /// Quotes a CSV field when it needs it.
-fn csv_field(s: &str) -> std::borrow::Cow<'_, str> {
+pub fn csv_field(s: &str) -> std::borrow::Cow<'_, str> {
     if s.contains([',', '"', '\n', '\r']) || s.trim() != s {
         format!("\"{}\"", s.replace('"', "\"\"")).into()
     } else {
@@ -919,6 +945,30 @@ mod tests {
             matches!(err, TrackParseError::Json { line: 2, .. }),
             "{err}"
         );
+    }
+
+    #[test]
+    fn exports_neutralise_formulas_and_keep_numbers() {
+        for (label, shown) in [
+            ("=HYPERLINK(\"http://x\")", "'=HYPERLINK(\"http://x\")"),
+            ("+1+2", "'+1+2"),
+            ("@SUM(A1)", "'@SUM(A1)"),
+            ("-A1", "'-A1"),
+            ("\tx", "'\tx"),
+            ("-3", "-3"),
+            ("drone-7", "drone-7"),
+            ("12", "12"),
+        ] {
+            assert_eq!(spreadsheet_safe(label), shown);
+        }
+        let tracks = labeled("t,id,x,y,z\n0,\"=1+1,2\",0,0,0\n0,-4,0,0,0\n");
+        let csv = tracks_to_export_csv(&tracks);
+        assert!(
+            csv.contains("\n0.000000,\"'=1+1,2\",") && csv.contains("\n0.000000,-4,"),
+            "{csv}"
+        );
+        // The interchange writer stays exact.
+        assert_eq!(labeled(&tracks_to_csv(&tracks)), tracks);
     }
 
     #[test]

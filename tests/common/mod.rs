@@ -175,6 +175,11 @@ impl Server {
         self.http.get(self.url(path)).send().await.unwrap()
     }
 
+    /// `GET path`'s body as text, whatever its status.
+    pub async fn text(&self, path: &str) -> String {
+        self.get(path).await.text().await.unwrap()
+    }
+
     pub async fn json(&self, path: &str) -> Value {
         get_json(&self.http, &self.base, path).await
     }
