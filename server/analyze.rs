@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::Context as _;
 use clap::Args;
 use swarmtopo_pipeline::analysis::AnalysisError;
-use swarmtopo_pipeline::clip::{ClipError, ClipLimits, clip_from_archive};
+use swarmtopo_pipeline::clip::{Clip, ClipError, ClipLimits, clip_from_archive};
 use swarmtopo_pipeline::evaluate::{evaluate, identity_map, score_tracking};
 use swarmtopo_pipeline::smooth::{Boundary, Ccma, Kernel, ccma};
 use swarmtopo_pipeline::track::tracks_from_input;
@@ -89,7 +89,7 @@ pub fn is_archive(bytes: &[u8]) -> bool {
 /// A malformed file (with the line and field) or clip (with the entry).
 pub fn tracks_from_bytes(bytes: &[u8], params: &Params) -> Result<(Tracks, bool), InputError> {
     if is_archive(bytes) {
-        let clip = clip_from_archive(bytes, ClipLimits::default())?;
+        let clip = clip_within(bytes, params)?;
         let (tracks, _) = crate::vision::tracks_from_clip(
             &clip,
             params,
@@ -102,6 +102,21 @@ pub fn tracks_from_bytes(bytes: &[u8], params: &Params) -> Result<(Tracks, bool)
     let input = parse_tracks(bytes, ParseLimits::default())?;
     let tracked = matches!(input, TrackInput::Unlabeled(_));
     Ok((tracks_from_input(input, params), tracked))
+}
+
+/// A clip archive read within the default limits and the frame-size cap of `params`, whose
+/// frames the front end can hold within the memory budget.
+///
+/// # Errors
+/// A malformed clip (with the entry), or frames over the cap or the budget.
+fn clip_within(bytes: &[u8], params: &Params) -> Result<Clip, InputError> {
+    let limits = ClipLimits {
+        max_frame_pixels: params.max_frame_pixels,
+        ..ClipLimits::default()
+    };
+    let clip = clip_from_archive(bytes, limits)?;
+    swarmtopo_pipeline::vision::check_frame_budget(&clip.rig, params)?;
+    Ok(clip)
 }
 
 /// What came before the analysis: tracks parsed (and perhaps tracked) or a clip's front end.
@@ -146,7 +161,7 @@ fn front(
         });
     }
     progress("read", 0.0);
-    let clip = clip_from_archive(bytes, ClipLimits::default())?;
+    let clip = clip_within(bytes, params)?;
     if cancel.load(Ordering::Relaxed) {
         return Err(AnalysisError::Cancelled("detect").into());
     }

@@ -63,6 +63,8 @@ pub struct ApiSettings {
     pub job_timeout: Option<std::time::Duration>,
     /// Longest a REST request's body may go without sending data.
     pub body_timeout: std::time::Duration,
+    /// Most pixels a stereo clip's frames may have.
+    pub max_frame_pixels: u64,
 }
 
 /// What every handler sees.
@@ -482,7 +484,8 @@ async fn upload_recording(
         .await?;
         (upload, format)
     };
-    let (recording, new) = store_upload(&app.store, upload, format).await?;
+    let (recording, new) =
+        store_upload(&app.store, upload, format, app.settings.max_frame_pixels).await?;
     Ok(created(&recording, new))
 }
 
@@ -547,7 +550,8 @@ async fn submit_job(State(app): State<AppState>, request: Request) -> Result<Res
         };
         // Everything is checked before anything is stored.
         let checked = check_submission(&params, form.truth.as_deref())?;
-        let (recording, new) = store_upload(&app.store, upload, format).await?;
+        let (recording, new) =
+            store_upload(&app.store, upload, format, app.settings.max_frame_pixels).await?;
         let result = submit(&app, &recording.id, checked, key).await;
         if result.is_err() && new {
             let _ = app.store.delete_recording(&recording.id).await;

@@ -71,6 +71,10 @@ pub struct ServeArgs {
     /// with DEADLINE_EXCEEDED.
     #[arg(long, env = "SWARMTOPO_JOB_TIMEOUT_SECS", default_value_t = 3600.0)]
     pub job_timeout_secs: f64,
+    /// Most pixels in a stereo clip's frames (rig.json's width × height); a clip with larger
+    /// frames is refused at upload with 422.
+    #[arg(long, env = "SWARMTOPO_MAX_FRAME_PIXELS", default_value_t = swarmtopo_pipeline::clip::DEFAULT_MAX_FRAME_PIXELS)]
+    pub max_frame_pixels: u64,
     /// Most LiveAnalyze streams at once; more are refused with RESOURCE_EXHAUSTED.
     #[arg(long, env = "SWARMTOPO_MAX_LIVE_STREAMS", default_value_t = 8)]
     pub max_live_streams: usize,
@@ -187,6 +191,7 @@ pub async fn run(
             detector,
             memory_budget_bytes: args.analysis_memory_mib << 20,
             job_timeout: args.job_timeout(),
+            max_frame_pixels: args.max_frame_pixels,
         },
         metrics.clone(),
         stop_rx.clone(),
@@ -203,6 +208,7 @@ pub async fn run(
             memory_budget_bytes: args.analysis_memory_mib << 20,
             job_timeout: args.job_timeout(),
             body_timeout: Duration::from_secs_f64(args.body_timeout_secs),
+            max_frame_pixels: args.max_frame_pixels,
         },
         pool.wake,
         metrics,

@@ -206,8 +206,12 @@ where
 ///
 /// # Errors
 /// What is wrong, naming the entry.
-pub fn check_clip(bytes: &[u8]) -> Result<(), ClipError> {
-    let clip = clip_from_archive(bytes, ClipLimits::default())?;
+pub fn check_clip(bytes: &[u8], max_frame_pixels: u64) -> Result<(), ClipError> {
+    let limits = ClipLimits {
+        max_frame_pixels,
+        ..ClipLimits::default()
+    };
+    let clip = clip_from_archive(bytes, limits)?;
     if let Some(first) = clip.frames.first() {
         first.decode_gray(false)?;
         first.decode_gray(true)?;
@@ -226,6 +230,7 @@ pub async fn store_upload(
     store: &Store,
     upload: TempUpload,
     declared: Option<Format>,
+    max_frame_pixels: u64,
 ) -> Result<(Recording, bool), ApiError> {
     if upload.bytes == 0 {
         return Err(ApiError::Invalid("the recording is empty".to_string()));
@@ -247,7 +252,8 @@ pub async fn store_upload(
             None => sniffed,
         };
         if format.kind() == "stereo" {
-            check_clip(&bytes).map_err(|e| ApiError::Invalid(format!("stereo clip: {e}")))?;
+            check_clip(&bytes, max_frame_pixels)
+                .map_err(|e| ApiError::Invalid(format!("stereo clip: {e}")))?;
             return Ok(format);
         }
         parse_tracks(&bytes, ParseLimits::default())

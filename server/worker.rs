@@ -47,6 +47,8 @@ pub struct PoolSettings {
     pub memory_budget_bytes: u64,
     /// Longest a job may run; one that runs past it is stopped and fails (none: no limit).
     pub job_timeout: Option<Duration>,
+    /// Most pixels a stereo clip's frames may have ([`Params::max_frame_pixels`]).
+    pub max_frame_pixels: u64,
 }
 
 /// What the pool shares with the API.
@@ -253,6 +255,7 @@ impl Worker {
         let params = match params_from_json(&job.params) {
             Ok(p) => Params {
                 memory_budget_bytes: self.settings.memory_budget_bytes,
+                max_frame_pixels: self.settings.max_frame_pixels,
                 ..p
             },
             Err(e) => return Finished::Failed(e),

@@ -178,4 +178,48 @@ async fn the_server_analyses_an_uploaded_clip_as_the_cli_does_and_refuses_bad_on
         .count();
     assert_eq!(before, after, "nothing stored");
     server.stop().await;
+
+    // Frames over the server's pixel cap are refused at upload; frames the front end could not
+    // hold within the memory budget fail the job at once, naming the size and the budget.
+    let capped = Server::start(
+        &dir.path().join("capped"),
+        &[
+            "--workers",
+            "1",
+            "--max-frame-pixels",
+            "1000",
+            "--analysis-memory-mib",
+            "1",
+        ],
+    )
+    .await;
+    assert_problem(
+        capped
+            .upload(std::fs::read(&clip).unwrap(), "application/zip")
+            .await,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "over the limit of 1000 pixels per frame",
+    )
+    .await;
+    capped.stop().await;
+    let tight = Server::start(
+        &dir.path().join("tight"),
+        &["--workers", "1", "--analysis-memory-mib", "1"],
+    )
+    .await;
+    let rec: Value = tight
+        .upload(std::fs::read(&clip).unwrap(), "application/zip")
+        .await
+        .json()
+        .await
+        .unwrap();
+    let job = tight.submit_ok(json!({"recording_id": rec["id"]})).await;
+    let done = tight.wait_job(job["id"].as_str().unwrap(), is_final).await;
+    assert_eq!(done["state"], "failed", "{done}");
+    let error = done["error"].as_str().unwrap();
+    assert!(
+        error.contains("pixels need about") && error.contains("--analysis-memory-mib"),
+        "{error}"
+    );
+    tight.stop().await;
 }

@@ -25,6 +25,8 @@ pub struct ClipLimits {
     /// Largest ratio of uncompressed to compressed bytes, checked once an entry (zip) or the
     /// whole stream (gzip) passes [`RATIO_FLOOR`] bytes.
     pub max_ratio: u64,
+    /// Most pixels in a frame (`rig.json`'s width × height).
+    pub max_frame_pixels: u64,
 }
 
 /// Below this many uncompressed bytes the compression ratio is not checked: small, very regular
@@ -33,16 +35,21 @@ pub const RATIO_FLOOR: u64 = 1 << 20;
 
 impl Default for ClipLimits {
     /// 100 000 entries (an hour of 15 fps stereo and more), 64 MiB per entry, 8 GiB in all,
-    /// a ratio of 200 (PNG and JPEG frames barely compress; a bomb compresses by thousands).
+    /// a ratio of 200 (PNG and JPEG frames barely compress; a bomb compresses by thousands),
+    /// frames of 16.8 million pixels (4096 × 4096).
     fn default() -> Self {
         ClipLimits {
             max_entries: 100_000,
             max_entry_bytes: 64 << 20,
             max_total_bytes: 8 << 30,
             max_ratio: 200,
+            max_frame_pixels: DEFAULT_MAX_FRAME_PIXELS,
         }
     }
 }
+
+/// Default of [`ClipLimits::max_frame_pixels`].
+pub const DEFAULT_MAX_FRAME_PIXELS: u64 = 4096 * 4096;
 
 /// One stereo pair: the encoded images as stored.
 #[derive(Debug, Clone, PartialEq)]
@@ -184,6 +191,18 @@ pub enum ClipError {
         rig_width: u32,
         /// The rig's height.
         rig_height: u32,
+    },
+    /// Frames larger than [`ClipLimits::max_frame_pixels`].
+    #[error(
+        "rig.json: frames of {width}×{height} pixels are over the limit of {limit} pixels per frame"
+    )]
+    FrameTooLarge {
+        /// The rig's width.
+        width: u32,
+        /// The rig's height.
+        height: u32,
+        /// The limit.
+        limit: u64,
     },
 }
 
@@ -432,6 +451,13 @@ fn image_error(entry: &str, detail: String) -> ClipError {
 pub fn clip_from_archive(bytes: &[u8], limits: ClipLimits) -> Result<Clip, ClipError> {
     let mut files = entries(bytes, limits)?;
     let rig = Rig::from_json(&files.remove("rig.json").ok_or(ClipError::MissingRig)?)?;
+    if u64::from(rig.width) * u64::from(rig.height) > limits.max_frame_pixels {
+        return Err(ClipError::FrameTooLarge {
+            width: rig.width,
+            height: rig.height,
+            limit: limits.max_frame_pixels,
+        });
+    }
     let truth = files
         .remove("truth.json")
         .map(|t| Truth::from_json(&t))
@@ -720,6 +746,18 @@ mod tests {
         // Content mistakes.
         let no_rig: Vec<_> = good_files(1).into_iter().skip(1).collect();
         assert_eq!(refused(&zip_of(&no_rig), d), ClipError::MissingRig);
+        let small = ClipLimits {
+            max_frame_pixels: 32 * 24 - 1,
+            ..d
+        };
+        assert_eq!(
+            refused(&zip_of(&good_files(2)), small),
+            ClipError::FrameTooLarge {
+                width: 32,
+                height: 24,
+                limit: 767
+            }
+        );
         let mut unequal = good_files(2);
         unequal.retain(|(n, _)| n != "right/000001.png");
         let e = refused(&zip_of(&unequal), d);

@@ -87,6 +87,10 @@ pub struct Params {
     /// the memory one, and again on the segments resampling made.
     #[serde(skip)]
     pub work_budget_ops: u64,
+    /// Most pixels a stereo clip's frames may have (the server's `--max-frame-pixels`), not set
+    /// by name.
+    #[serde(skip)]
+    pub max_frame_pixels: u64,
 }
 
 /// Default memory budget of one analysis: 4 GiB.
@@ -131,6 +135,7 @@ impl Default for Params {
             change_threshold: 1.0,
             memory_budget_bytes: DEFAULT_MEMORY_BUDGET_BYTES,
             work_budget_ops: DEFAULT_WORK_BUDGET_OPS,
+            max_frame_pixels: crate::clip::DEFAULT_MAX_FRAME_PIXELS,
         }
     }
 }

@@ -7,6 +7,7 @@
 use image::GrayImage;
 
 use crate::Params;
+use crate::analysis::AnalysisError;
 use crate::detect::{BackgroundDetector, BackgroundSettings, Detection, Detector};
 use crate::stereo::{MatchSettings, Rig, match_stereo};
 use crate::tracks::{Detections, TrackPoint};
@@ -253,6 +254,31 @@ pub fn frame_points(
 pub fn detections(mut points: Vec<TrackPoint>) -> Detections {
     points.sort_by(|a, b| a.t.total_cmp(&b.t));
     Detections { points }
+}
+
+/// Bytes the front end holds per pixel of a frame: the background's sample frames of both
+/// cameras, the decoded frames queued ahead of matching, and decoding's buffers.
+const FRONT_BYTES_PER_PIXEL: f64 = 96.0;
+
+/// Refuses a clip whose frames the front end could not hold within the memory budget.
+///
+/// # Errors
+/// [`AnalysisError::OverBudget`] naming the frame size and the budget.
+pub fn check_frame_budget(rig: &Rig, params: &Params) -> Result<(), AnalysisError> {
+    let bytes = f64::from(rig.width) * f64::from(rig.height) * FRONT_BYTES_PER_PIXEL;
+    if bytes > params.memory_budget_bytes as f64 {
+        let gib = |b: f64| b / (1u64 << 30) as f64;
+        return Err(AnalysisError::OverBudget(format!(
+            "frames of {}×{} pixels need about {:.1} GiB in the front end, over the memory budget \
+             of {:.1} GiB per analysis: use smaller frames or raise the budget \
+             (--analysis-memory-mib)",
+            rig.width,
+            rig.height,
+            gib(bytes),
+            gib(params.memory_budget_bytes as f64)
+        )));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
