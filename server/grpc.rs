@@ -140,7 +140,8 @@ struct Pt<'a> {
 }
 
 /// The points of a chunk, rows first, then columns. `names` is the stream's drone table, this
-/// chunk's new names already appended; `first` is the index of the chunk's first point.
+/// chunk's new names already appended; `first` is the index of the chunk's first point. Ids
+/// are trimmed, as the track files' are: an id of spaces is no id.
 fn chunk_points<'a>(
     chunk: &'a pb::TrackChunk,
     names: &'a [String],
@@ -151,7 +152,7 @@ fn chunk_points<'a>(
         .iter()
         .map(|p| Pt {
             t: p.t,
-            id: &p.id,
+            id: p.id.trim(),
             x: p.x,
             y: p.y,
             z: p.z,
@@ -178,7 +179,7 @@ fn chunk_points<'a>(
         for i in 0..n {
             let id = match c.drone.get(i) {
                 None => "",
-                Some(&d) => names.get(d as usize).map(String::as_str).ok_or_else(|| {
+                Some(&d) => names.get(d as usize).map(|n| n.trim()).ok_or_else(|| {
                     invalid(format!(
                         "point {}: drone index {d} names no drone (the stream has {})",
                         first + out.len(),
@@ -242,8 +243,8 @@ struct CsvRecording {
     number: ryu::Buffer,
 }
 
-impl CsvRecording {
-    fn new() -> CsvRecording {
+impl Default for CsvRecording {
+    fn default() -> CsvRecording {
         CsvRecording {
             csv: b"t,id,x,y,z\n".to_vec(),
             points: 0,
@@ -253,7 +254,9 @@ impl CsvRecording {
             number: ryu::Buffer::new(),
         }
     }
+}
 
+impl CsvRecording {
     fn push(&mut self, p: Pt<'_>) -> Result<(), Status> {
         let index = self.points;
         check_point(index, p, &mut self.labeled)?;
@@ -312,6 +315,47 @@ impl CsvRecording {
     }
 }
 
+/// A SubmitTracks stream as it arrives, chunk by chunk: every point checked, the recording
+/// written as CSV. What [`ChunkIngest::finish`] returns parses back to the same points.
+#[derive(Default)]
+pub struct ChunkIngest {
+    recording: CsvRecording,
+    names: Vec<String>,
+    chunks: usize,
+}
+
+impl ChunkIngest {
+    /// Takes the next chunk: its points checked and recorded.
+    ///
+    /// # Errors
+    /// `INVALID_ARGUMENT` naming the chunk or the point that is wrong.
+    pub fn take(&mut self, chunk: &pb::TrackChunk) -> Result<(), Status> {
+        if self.chunks > 0 {
+            first_chunk_only(chunk, self.chunks)?;
+        }
+        self.chunks += 1;
+        if let Some(c) = &chunk.columns {
+            self.names.extend(c.drone_names.iter().cloned());
+        }
+        for p in chunk_points(chunk, &self.names, self.recording.points)? {
+            self.recording.push(p)?;
+        }
+        Ok(())
+    }
+
+    /// The recording, CSV `t,id,x,y,z`.
+    ///
+    /// # Errors
+    /// `INVALID_ARGUMENT` for a stream without points, or a drone twice at one time.
+    pub fn finish(mut self) -> Result<Vec<u8>, Status> {
+        if self.recording.points == 0 {
+            return Err(invalid("the stream carried no points".to_string()));
+        }
+        self.recording.check_times()?;
+        Ok(self.recording.csv)
+    }
+}
+
 fn first_chunk_only(chunk: &pb::TrackChunk, index: usize) -> Result<(), Status> {
     if !chunk.params.is_empty()
         || !chunk.request_id.is_empty()
@@ -345,41 +389,31 @@ impl SwarmTopology for Grpc {
         self.authorize(&request, Access::Write)?;
         let limit = self.app.settings.max_upload_bytes;
         let mut stream = request.into_inner();
-        let mut recording = CsvRecording::new();
-        let mut names: Vec<String> = Vec::new();
-        let mut chunks = 0usize;
+        let mut ingest = ChunkIngest::default();
         let mut checked = None;
         let mut request_id = None;
         // An error here (the client cut the stream off) returns before anything is stored.
         while let Some(chunk) = stream.message().await? {
-            if chunks == 0 {
+            if ingest.chunks == 0 {
                 checked = Some(check_submission(&params_value(&chunk.params), None)?);
                 request_id = (!chunk.request_id.is_empty()).then(|| chunk.request_id.clone());
-            } else {
-                first_chunk_only(&chunk, chunks)?;
             }
-            chunks += 1;
-            if let Some(c) = &chunk.columns {
-                names.extend(c.drone_names.iter().cloned());
-            }
-            for p in chunk_points(&chunk, &names, recording.points)? {
-                recording.push(p)?;
-            }
-            if recording.csv.len() as u64 > limit {
+            ingest.take(&chunk)?;
+            if ingest.recording.csv.len() as u64 > limit {
                 return Err(ApiError::TooLarge(limit).into());
             }
         }
-        let Some(checked) = checked.filter(|_| recording.points > 0) else {
+        let csv = ingest.finish()?;
+        let Some(checked) = checked else {
             return Err(invalid("the stream carried no points".to_string()));
         };
-        recording.check_times()?;
         // From here on the client has sent everything: store and queue in a task of its own,
         // which finishes even if the client goes away now, so that a recording is never left
         // without its job.
         let app = self.app.clone();
         let stored = tokio::spawn(async move {
             let upload = save_stream(
-                futures_util::stream::iter([Ok::<_, Infallible>(Bytes::from(recording.csv))]),
+                futures_util::stream::iter([Ok::<_, Infallible>(Bytes::from(csv))]),
                 &app.store.tmp_dir(),
                 limit,
             )
