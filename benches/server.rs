@@ -16,9 +16,6 @@ mod common;
 
 use serde_json::{Value, json};
 use swarmtopo::clock::parse_rfc3339;
-use swarmtopo_pipeline::TrackInput;
-use swarmtopo_pipeline::tracks::tracks_to_csv;
-use swarmtopo_sim::{SimConfig, simulate};
 
 /// Concurrent clients of the read benchmarks.
 const CLIENTS: usize = 32;
@@ -26,16 +23,7 @@ const CLIENTS: usize = 32;
 const READ_FOR: Duration = Duration::from_secs(5);
 
 fn small_flight(seed: u64) -> Vec<u8> {
-    let cfg = SimConfig {
-        duration_s: 60.0,
-        rate_hz: 10.0,
-        seed,
-        ..SimConfig::default()
-    };
-    match simulate(&cfg).expect("simulate").observed {
-        TrackInput::Labeled(t) => tracks_to_csv(&t).into_bytes(),
-        TrackInput::Unlabeled(_) => unreachable!("labeled by default"),
-    }
+    common::flight_csv(60.0, seed)
 }
 
 /// `clients` loops hitting `path` for `READ_FOR`; requests per second.

@@ -5,6 +5,8 @@
 
 use std::fmt::Write as _;
 
+use crate::tracks::shown;
+
 /// The analysis parameters. [`Params::default`] is what a run uses unless told otherwise.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Params {
@@ -211,8 +213,8 @@ impl Params {
     /// value that does not parse or is out of range.
     pub fn set(&mut self, name: &str, value: &str) -> Result<(), ParamError> {
         let invalid = |rule: &'static str| ParamError::Invalid {
-            name: name.to_string(),
-            value: value.to_string(),
+            name: shown(name),
+            value: shown(value),
             rule,
         };
         let num = || -> Result<f64, ParamError> {
@@ -335,7 +337,7 @@ impl Params {
             }
             _ => {
                 return Err(ParamError::Unknown {
-                    name: name.to_string(),
+                    name: shown(name),
                     known: NAMES.join(", "),
                 });
             }
@@ -356,7 +358,7 @@ impl Params {
     ) -> Result<(), ParamError> {
         for pair in pairs {
             let (name, value) = pair.split_once('=').ok_or_else(|| ParamError::Invalid {
-                name: pair.to_string(),
+                name: shown(pair),
                 value: String::new(),
                 rule: "must be written name=value",
             })?;

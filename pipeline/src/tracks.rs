@@ -131,7 +131,7 @@ impl Default for ParseLimits {
 const SHOWN_CHARS: usize = 120;
 
 /// `text` as an error message shows it: cut to [`SHOWN_CHARS`] characters, with how long it was.
-fn shown(text: &str) -> String {
+pub(crate) fn shown(text: &str) -> String {
     match text.char_indices().nth(SHOWN_CHARS) {
         None => text.to_string(),
         Some((end, _)) => format!("{}… ({} bytes in all)", &text[..end], text.len()),

@@ -27,6 +27,22 @@ pub fn minutes_params() -> Value {
     json!({"resample_hz": 1000, "smooth_ma_s": 0.5, "smooth_cc_s": 0.5})
 }
 
+/// A 9-drone flight of `duration_s` at 10 Hz simulated in-process, as CSV bytes.
+pub fn flight_csv(duration_s: f64, seed: u64) -> Vec<u8> {
+    let cfg = swarmtopo_sim::SimConfig {
+        duration_s,
+        rate_hz: 10.0,
+        seed,
+        ..swarmtopo_sim::SimConfig::default()
+    };
+    match swarmtopo_sim::simulate(&cfg).expect("simulate").observed {
+        swarmtopo_pipeline::TrackInput::Labeled(t) => {
+            swarmtopo_pipeline::tracks::tracks_to_csv(&t).into_bytes()
+        }
+        swarmtopo_pipeline::TrackInput::Unlabeled(_) => unreachable!("labeled by default"),
+    }
+}
+
 /// A simulated flight written by the binary: the track file's path.
 pub fn simulate(dir: &Path, extra: &[&str]) -> PathBuf {
     let out = dir.join("sim");
