@@ -178,6 +178,17 @@ pub async fn run(
     let store = Store::open(&args.data_dir)
         .await
         .with_context(|| format!("opening the data dir {}", args.data_dir.display()))?;
+    // This process holds the data dir: jobs left running were its predecessor's.
+    let orphans = store
+        .rescue_orphans()
+        .await
+        .context("rescuing orphaned jobs")?;
+    if orphans > 0 {
+        tracing::warn!(
+            jobs = orphans,
+            "jobs left running by a previous process were put back"
+        );
+    }
     let (stop_tx, stop_rx) = watch::channel(false);
     let metrics = Arc::new(Metrics::default());
     let workers = args.workers();

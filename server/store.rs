@@ -9,6 +9,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::str::FromStr as _;
+use std::sync::Arc;
 use std::time::Duration;
 
 use serde_json::Value;
@@ -34,6 +35,12 @@ pub enum StoreError {
     /// The schema could not be brought up to date.
     #[error("migrating the database: {0}")]
     Migrate(#[from] sqlx::migrate::MigrateError),
+    /// Another process (a server) holds the data dir's lock.
+    #[error("{path} is held by another process: a swarmtopo server already runs on this data dir")]
+    InUse {
+        /// The lock file.
+        path: PathBuf,
+    },
     /// The data dir could not be read or written.
     #[error("{path}: {source}")]
     Io {
@@ -79,6 +86,9 @@ pub struct Store {
     pool: SqlitePool,
     dir: PathBuf,
     changes: tokio::sync::broadcast::Sender<String>,
+    /// The data dir's lock (`swarmtopo.lock`), held while any clone of a [`Store::open`]ed
+    /// store lives: one server per data dir.
+    _lock: Option<Arc<std::fs::File>>,
 }
 
 /// What [`Store::subscribe`] hears when every job may have changed (a rescue).
@@ -314,14 +324,32 @@ pub fn recording_id(sha256: &str) -> String {
 
 impl Store {
     /// Opens (creating on first use) the data dir: `swarmtopo.db`, `recordings/` and `tmp/`;
-    /// brings the schema up to date.
+    /// takes its lock, so no second server runs on it; brings the schema up to date.
     ///
     /// # Errors
-    /// The folder cannot be made, the database cannot be opened, or a migration fails.
+    /// The folder cannot be made, another process holds the data dir, the database cannot be
+    /// opened, or a migration fails.
     pub async fn open(dir: &Path) -> StoreResult<Store> {
         for sub in ["", "recordings", "tmp"] {
             let path = dir.join(sub);
             std::fs::create_dir_all(&path).map_err(|source| StoreError::Io { path, source })?;
+        }
+        let path = dir.join("swarmtopo.lock");
+        let lock = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|source| StoreError::Io {
+                path: path.clone(),
+                source,
+            })?;
+        match lock.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => return Err(StoreError::InUse { path }),
+            Err(std::fs::TryLockError::Error(source)) => {
+                return Err(StoreError::Io { path, source });
+            }
         }
         let options = SqliteConnectOptions::from_str("sqlite://")?
             .filename(dir.join("swarmtopo.db"))
@@ -339,6 +367,7 @@ impl Store {
             pool,
             dir: dir.to_path_buf(),
             changes: tokio::sync::broadcast::channel(1024).0,
+            _lock: Some(Arc::new(lock)),
         })
     }
 
@@ -367,6 +396,7 @@ impl Store {
             pool,
             dir: dir.to_path_buf(),
             changes: tokio::sync::broadcast::channel(1024).0,
+            _lock: None,
         })
     }
 
@@ -890,6 +920,20 @@ impl Store {
     /// # Errors
     /// The database failed.
     pub async fn rescue(&self) -> StoreResult<u64> {
+        self.rescue_expiring_before(now_ms()).await
+    }
+
+    /// [`Store::rescue`] for every running job, whatever its lease: at start-up, when this
+    /// process holds the data dir's lock, every job still `running` lost its worker with the
+    /// process before, and waiting for its lease would let other jobs be claimed first.
+    ///
+    /// # Errors
+    /// The database failed.
+    pub async fn rescue_orphans(&self) -> StoreResult<u64> {
+        self.rescue_expiring_before(i64::MAX).await
+    }
+
+    async fn rescue_expiring_before(&self, cutoff: i64) -> StoreResult<u64> {
         let now = now_ms();
         let done = sqlx::query(
             "UPDATE jobs SET
@@ -910,7 +954,7 @@ impl Store {
                  lease_owner = NULL, lease_expires_ms = NULL, stage = NULL, progress = 0
              WHERE state = 'running' AND lease_expires_ms < ?1",
         )
-        .bind(now)
+        .bind(cutoff)
         .bind(rfc3339(now))
         .execute(&self.pool)
         .await?;

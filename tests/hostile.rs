@@ -500,3 +500,100 @@ async fn damaged_recordings_are_refused_and_repaired_and_readiness_tells_the_tru
     assert_eq!(s.get("/readyz").await.status(), StatusCode::OK);
     s.stop().await;
 }
+
+/// One server per data dir: a second one on the same folder refuses to start, naming why,
+/// instead of running jobs beside the first.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_server_on_the_same_data_dir_refuses_to_start() {
+    let dir = TempDir::new().unwrap();
+    let data = dir.path().join("data");
+    let http = reqwest::Client::new();
+    let port = free_port();
+    let mut first = spawn_binary(&data, port, &["--workers", "0"]);
+    wait_http(&http, &format!("http://127.0.0.1:{port}")).await;
+    let second = tokio::task::spawn_blocking({
+        let data = data.clone();
+        move || {
+            std::process::Command::new(env!("CARGO_BIN_EXE_swarmtopo"))
+                .args(["serve", "--listen", "127.0.0.1:0", "--data-dir"])
+                .arg(&data)
+                .output()
+                .unwrap()
+        }
+    })
+    .await
+    .unwrap();
+    first.kill().unwrap();
+    first.wait().unwrap();
+    assert!(!second.status.success());
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        stderr.contains("a swarmtopo server already runs on this data dir"),
+        "{stderr}"
+    );
+}
+
+/// Whether this machine lets a test make a mount namespace of its own (`unshare -rm`: root, or
+/// user namespaces), where a small tmpfs can play a full disk.
+fn can_make_mount_namespaces() -> bool {
+    std::process::Command::new("unshare")
+        .args(["-rm", "true"])
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// A full disk: an upload that does not fit gets 507 and leaves nothing behind, the next one
+/// that fits is stored, and the server goes on. The data dir is a 4 MiB tmpfs in a mount
+/// namespace of the server's own; on a machine that allows none the test says so and checks
+/// nothing else.
+#[cfg(target_os = "linux")]
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_disk_is_507_and_nothing_is_kept() {
+    if !can_make_mount_namespaces() {
+        eprintln!("no mount namespaces here (unshare -rm failed): the full-disk test cannot run");
+        return;
+    }
+    let dir = TempDir::new().unwrap();
+    let tracks = simulate(dir.path(), &["--duration", "20"]);
+    let data = dir.path().join("data");
+    std::fs::create_dir_all(&data).unwrap();
+    let port = free_port();
+    let base = format!("http://127.0.0.1:{port}");
+    let mut child = std::process::Command::new("unshare")
+        .args([
+            "-rm",
+            "sh",
+            "-c",
+            "mount -t tmpfs -o size=4m tmpfs \"$0\" && exec \"$1\" serve --listen \"127.0.0.1:$2\" --data-dir \"$0\" --workers 1",
+        ])
+        .arg(&data)
+        .arg(env!("CARGO_BIN_EXE_swarmtopo"))
+        .arg(port.to_string())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let http = reqwest::Client::new();
+    wait_http(&http, &base).await;
+    let too_big: Vec<u8> = b"t,id,x,y,z\n"
+        .iter()
+        .copied()
+        .chain(std::iter::repeat_n(b'0', 6 << 20))
+        .collect();
+    let r = http
+        .post(format!("{base}/v1/recordings"))
+        .header("content-type", "text/csv")
+        .body(too_big)
+        .send()
+        .await
+        .unwrap();
+    let p = assert_problem(r, StatusCode::INSUFFICIENT_STORAGE, "disk is full").await;
+    assert!(!p["detail"].as_str().unwrap().contains("tmp/"), "{p}");
+    // The partial upload is gone: a recording that fits is stored, and the server is ready.
+    let rec = upload_to(&http, &base, &tracks).await;
+    assert_eq!(rec["kind"], "tracks");
+    let ready = http.get(format!("{base}/readyz")).send().await.unwrap();
+    assert_eq!(ready.status(), StatusCode::OK);
+    child.kill().unwrap();
+    child.wait().unwrap();
+}

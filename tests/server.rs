@@ -224,7 +224,12 @@ async fn cancel_stops_queued_jobs_at_once_and_running_ones_at_a_stage_boundary()
         done["stage"], "smooth",
         "stopped before the stage after smoothing"
     );
-    let rows = Store::open(&data)
+    // Beside the running server, the store opens only as it is (the data dir is locked).
+    assert!(
+        Store::open(&data).await.is_err(),
+        "a second server on one data dir"
+    );
+    let rows = Store::open_existing(&data)
         .await
         .unwrap()
         .result_rows(id)
@@ -258,7 +263,7 @@ async fn shutdown_puts_a_running_job_back_and_the_next_start_finishes_it() {
     let id = job["id"].as_str().unwrap().to_string();
     server.wait_job(&id, |j| j["stage"] == "smooth").await;
     server.stop().await;
-    let store = Store::open(&data).await.unwrap();
+    let store = Store::open_existing(&data).await.unwrap();
     let back = store.job(&id).await.unwrap().unwrap();
     assert_eq!(back.state.as_str(), "queued");
     assert_eq!(
