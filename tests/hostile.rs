@@ -597,3 +597,44 @@ async fn a_full_disk_is_507_and_nothing_is_kept() {
     child.kill().unwrap();
     child.wait().unwrap();
 }
+
+/// Results that cannot be stored fail the job with the reason, instead of leaving it running
+/// until its lease runs out and it is run again to the same end. The database itself refuses
+/// them here: a trigger aborts every insert of a report, as a full disk would.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn results_that_cannot_be_stored_fail_the_job() {
+    use sqlx::ConnectOptions as _;
+    let dir = TempDir::new().unwrap();
+    let tracks = simulate(dir.path(), &["--duration", "30"]);
+    let data = dir.path().join("data");
+    let s = Server::start(&data, &["--workers", "1"]).await;
+    let rec = s.upload_ok(&tracks).await;
+    let mut db = sqlx::sqlite::SqliteConnectOptions::new()
+        .filename(data.join("swarmtopo.db"))
+        .connect()
+        .await
+        .unwrap();
+    let refuse = "CREATE TRIGGER no_room BEFORE INSERT ON reports \
+                  BEGIN SELECT RAISE(ABORT, 'no room for the report'); END";
+    sqlx::query(refuse).execute(&mut db).await.unwrap();
+    let body = json!({"recording_id": rec["id"]});
+    let job = submit_and_wait(&s, &body).await;
+    assert_eq!(job["state"], "failed", "{job}");
+    let error = job["error"].as_str().unwrap();
+    assert!(
+        error.contains("the results could not be stored") && error.contains("no room"),
+        "{error}"
+    );
+    assert_eq!(job["attempts"], 1, "{job}");
+    sqlx::query("DROP TRIGGER no_room")
+        .execute(&mut db)
+        .await
+        .unwrap();
+    let job = submit_and_wait(
+        &s,
+        &json!({"recording_id": rec["id"], "params": {"tau": 0.6}}),
+    )
+    .await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    s.stop().await;
+}
