@@ -467,13 +467,7 @@ pub fn infer(
     cancel: Cancel<'_>,
 ) -> Result<(CommGraph, Verdict), Cancelled> {
     let mut graph = graph_from_episodes(episodes, drones, positions, params, cancel)?;
-    weigh_links(
-        &mut graph,
-        episodes,
-        params.edge_min_rate,
-        params.edge_min_support,
-        cancel,
-    )?;
+    weigh_links(&mut graph, episodes, params, cancel)?;
     let verdict = verdict_of(&graph, episodes, params);
     Ok((graph, verdict))
 }
@@ -488,10 +482,10 @@ const CLOSURE_BASIS: &str = "inferred: ring closure";
 fn weigh_links(
     graph: &mut CommGraph,
     episodes: &[Episode],
-    min_rate: f64,
-    min_support: f64,
+    params: &Params,
     cancel: Cancel<'_>,
 ) -> Result<(), Cancelled> {
+    let (min_rate, min_support) = (params.edge_min_rate, params.edge_min_support);
     let mut cascades = Cascades::new(episodes, &graph.nodes, graph.model);
     if cascades.len() == 0 {
         return Ok(());
