@@ -832,7 +832,7 @@ async fn delete_job(
     deleted(app.store.delete_job(&id).await?, "job", &id)
 }
 
-/// Cancel a job: a queued one at once, a running one at its next stage boundary.
+/// Cancel a job: a queued one at once, a running one within a second.
 #[utoipa::path(post, path = "/v1/jobs/{id}/cancel", tag = "jobs",
     params(("id" = String, Path, description = "Job id")),
     responses((status = 200, description = "Cancelled, or cancelling (still running)", body = Job),

@@ -57,8 +57,8 @@ pub struct ServeArgs {
     /// silent that long (killed, or its machine lost) is run again.
     #[arg(long, env = "SWARMTOPO_LEASE_SECS", default_value_t = 30.0)]
     pub lease_secs: f64,
-    /// Seconds running jobs may take to finish on shutdown before they are stopped at their
-    /// next stage boundary and put back in the queue.
+    /// Seconds running jobs may take to finish on shutdown before they are stopped (within a
+    /// second) and put back in the queue.
     #[arg(long, env = "SWARMTOPO_SHUTDOWN_GRACE_SECS", default_value_t = 30.0)]
     pub shutdown_grace_secs: f64,
     /// Most memory one analysis (a job or a LiveAnalyze window) may plan to hold, MiB: a job

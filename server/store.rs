@@ -704,8 +704,9 @@ impl Store {
         })
     }
 
-    /// Cancels a job: a queued one at once, a running one at its next stage boundary (the
-    /// request is recorded and its worker sees it at the next heartbeat). A final job is left
+    /// Cancels a job: a queued one at once, a running one within a second (the request is
+    /// recorded, its worker sees it at the next heartbeat and raises the analysis's cancel
+    /// flag). A final job is left
     /// as it is. Returns the job as it now stands.
     ///
     /// # Errors
