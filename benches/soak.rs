@@ -206,15 +206,7 @@ async fn soak(length: Duration) {
             (http.clone(), base.clone(), stop.clone(), hostile.clone());
         let rec_id = rec["id"].clone();
         tasks.push(tokio::spawn(async move {
-            let wide: Vec<u8> = {
-                let mut h = (0..1_000_000)
-                    .map(|i| format!("c{i}"))
-                    .collect::<Vec<_>>()
-                    .join(",")
-                    .into_bytes();
-                h.extend_from_slice(b"\n0\n");
-                h
-            };
+            let wide = common::wide_csv(1_000_000);
             let huge = "9".repeat(10 << 20);
             let mut k = 0u64;
             while !stop.load(Ordering::Relaxed) {

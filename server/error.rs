@@ -73,17 +73,7 @@ pub struct Problem {
 /// client's input never echoes megabytes of it.
 pub const MAX_DETAIL_BYTES: usize = 400;
 
-/// `text` cut to at most about `max` bytes at a character boundary, saying how long it was.
-pub fn cut(text: &str, max: usize) -> String {
-    if text.len() <= max {
-        return text.to_string();
-    }
-    let mut end = max;
-    while !text.is_char_boundary(end) {
-        end -= 1;
-    }
-    format!("{}… ({} bytes in all)", &text[..end], text.len())
-}
+pub use swarmtopo_pipeline::tracks::cut;
 
 impl ApiError {
     /// The HTTP status and the problem's short name.

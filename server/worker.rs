@@ -188,7 +188,10 @@ impl Worker {
             Finished::Stopped(StopReason::LeaseLost) => ("lease_lost", None),
             Finished::Stopped(StopReason::Timeout) => (
                 "failed",
-                Some(Outcome::Failed("ran past the job timeout".to_string())),
+                Some(Outcome::Failed(format!(
+                    "ran past the job timeout of {} s (--job-timeout-secs) and was stopped",
+                    self.settings.job_timeout.unwrap_or_default().as_secs_f64()
+                ))),
             ),
         };
         let succeeded = matches!(stored, Some(Outcome::Succeeded { .. }));
@@ -318,14 +321,6 @@ impl Worker {
         };
         match result {
             Ok(Ok((report, csv))) => Finished::Report(Box::new(report), csv),
-            Ok(Err(InputError::Analysis(AnalysisError::Cancelled(_))))
-                if stop == Some(StopReason::Timeout) =>
-            {
-                Finished::Failed(format!(
-                    "ran past the job timeout of {} s (--job-timeout-secs) and was stopped",
-                    self.settings.job_timeout.unwrap_or_default().as_secs_f64()
-                ))
-            }
             Ok(Err(InputError::Analysis(AnalysisError::Cancelled(_)))) => {
                 Finished::Stopped(stop.unwrap_or(StopReason::Client))
             }

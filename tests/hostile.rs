@@ -44,10 +44,9 @@ async fn huge_parameters_are_refused_and_a_job_over_its_budget_fails_cleanly() {
 
     // Within every bound, but 9 drones × 60 s at 1 kHz is over a 16 MiB budget: the job fails
     // at once with the parameter and the limit named, and the server goes on serving.
-    let job = s
-        .submit_ok(json!({"recording_id": rec["id"], "params": {"resample_hz": 1000}}))
+    let done = s
+        .run_job(json!({"recording_id": rec["id"], "params": {"resample_hz": 1000}}))
         .await;
-    let done = s.wait_job(job["id"].as_str().unwrap(), is_final).await;
     assert_eq!(done["state"], "failed", "{done}");
     let error = done["error"].as_str().unwrap();
     assert!(
@@ -55,8 +54,7 @@ async fn huge_parameters_are_refused_and_a_job_over_its_budget_fails_cleanly() {
         "{error}"
     );
     assert_eq!(done["attempts"], 1, "a refusal is not retried");
-    let ok = s.submit_ok(json!({"recording_id": rec["id"]})).await;
-    let ok = s.wait_job(ok["id"].as_str().unwrap(), is_final).await;
+    let ok = s.run_job(json!({"recording_id": rec["id"]})).await;
     assert_eq!(ok["state"], "succeeded", "{ok}");
     s.stop().await;
 }
@@ -162,8 +160,7 @@ async fn cancel_and_the_job_timeout_stop_a_job_inside_its_stage() {
     assert_eq!(done["attempts"], 1, "a timed-out job is not retried");
     assert!(started.elapsed() < within, "took {:?}", started.elapsed());
 
-    let ok = s.submit_ok(json!({"recording_id": rec["id"]})).await;
-    let ok = s.wait_job(ok["id"].as_str().unwrap(), is_final).await;
+    let ok = s.run_job(json!({"recording_id": rec["id"]})).await;
     assert_eq!(ok["state"], "succeeded", "{ok}");
     s.stop().await;
 }
@@ -228,14 +225,8 @@ async fn huge_headers_strings_and_repeated_parts_get_short_refusals() {
     let s = Server::start(&data, &["--workers", "1"]).await;
 
     // A million distinct column names (7 MB): once compared pairwise, for hours.
-    let mut wide: Vec<u8> = (0..1_000_000)
-        .map(|i| format!("c{i}"))
-        .collect::<Vec<_>>()
-        .join(",")
-        .into_bytes();
-    wide.extend_from_slice(b"\n0\n");
     let p = assert_problem(
-        s.upload(wide, "text/csv").await,
+        s.upload(wide_csv(1_000_000), "text/csv").await,
         StatusCode::UNPROCESSABLE_ENTITY,
         "1000000 columns, more than the 256 accepted",
     )
@@ -294,12 +285,6 @@ async fn huge_headers_strings_and_repeated_parts_get_short_refusals() {
         "only the good recording"
     );
     s.stop().await;
-}
-
-/// Submits `body` and waits for the job to end: the job.
-async fn submit_and_wait(s: &Server, body: &Value) -> Value {
-    let job = s.submit_ok(body.clone()).await;
-    s.wait_job(job["id"].as_str().unwrap(), is_final).await
 }
 
 /// Reads from `stream` until the server closes it: what it sent. Panics past `within`.
@@ -450,7 +435,7 @@ async fn damaged_recordings_are_refused_and_repaired_and_readiness_tells_the_tru
     let last = bytes.len() - 2;
     bytes[last] = if bytes[last] == b'1' { b'2' } else { b'1' };
     std::fs::write(&stored, &bytes).unwrap();
-    let job = submit_and_wait(&s, &body).await;
+    let job = s.run_job(body.clone()).await;
     assert_eq!(job["state"], "failed", "{job}");
     assert!(job["error"].as_str().unwrap().contains("SHA-256"), "{job}");
     // Cut short: the same upload puts the whole file back.
@@ -458,7 +443,7 @@ async fn damaged_recordings_are_refused_and_repaired_and_readiness_tells_the_tru
     let again = s.upload(std::fs::read(&tracks).unwrap(), "text/csv").await;
     assert_eq!(again.status(), StatusCode::OK, "the same recording");
     assert_eq!(std::fs::read(&stored).unwrap(), renamed.as_bytes());
-    let job = submit_and_wait(&s, &body).await;
+    let job = s.run_job(body.clone()).await;
     assert_eq!(job["state"], "succeeded", "{job}");
     let id = job["id"].as_str().unwrap();
 
@@ -618,7 +603,7 @@ async fn results_that_cannot_be_stored_fail_the_job() {
                   BEGIN SELECT RAISE(ABORT, 'no room for the report'); END";
     sqlx::query(refuse).execute(&mut db).await.unwrap();
     let body = json!({"recording_id": rec["id"]});
-    let job = submit_and_wait(&s, &body).await;
+    let job = s.run_job(body.clone()).await;
     assert_eq!(job["state"], "failed", "{job}");
     let error = job["error"].as_str().unwrap();
     assert!(
@@ -630,11 +615,9 @@ async fn results_that_cannot_be_stored_fail_the_job() {
         .execute(&mut db)
         .await
         .unwrap();
-    let job = submit_and_wait(
-        &s,
-        &json!({"recording_id": rec["id"], "params": {"tau": 0.6}}),
-    )
-    .await;
+    let job = s
+        .run_job(json!({"recording_id": rec["id"], "params": {"tau": 0.6}}))
+        .await;
     assert_eq!(job["state"], "succeeded", "{job}");
     s.stop().await;
 }

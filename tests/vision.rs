@@ -213,8 +213,7 @@ async fn the_server_analyses_an_uploaded_clip_as_the_cli_does_and_refuses_bad_on
         .json()
         .await
         .unwrap();
-    let job = tight.submit_ok(json!({"recording_id": rec["id"]})).await;
-    let done = tight.wait_job(job["id"].as_str().unwrap(), is_final).await;
+    let done = tight.run_job(json!({"recording_id": rec["id"]})).await;
     assert_eq!(done["state"], "failed", "{done}");
     let error = done["error"].as_str().unwrap();
     assert!(

@@ -127,15 +127,25 @@ impl Default for ParseLimits {
     }
 }
 
-/// Longest piece of the input an error message repeats, in characters.
-const SHOWN_CHARS: usize = 120;
+/// Longest piece of the input an error message repeats, in bytes.
+const SHOWN_BYTES: usize = 120;
 
-/// `text` as an error message shows it: cut to [`SHOWN_CHARS`] characters, with how long it was.
+/// `text` as an error message shows it: [`cut`] to [`SHOWN_BYTES`].
 pub(crate) fn shown(text: &str) -> String {
-    match text.char_indices().nth(SHOWN_CHARS) {
-        None => text.to_string(),
-        Some((end, _)) => format!("{}… ({} bytes in all)", &text[..end], text.len()),
+    cut(text, SHOWN_BYTES)
+}
+
+/// `text` cut to at most `max` bytes at a character boundary, saying how long it was: what a
+/// message quoting untrusted input repeats of it.
+pub fn cut(text: &str, max: usize) -> String {
+    if text.len() <= max {
+        return text.to_string();
     }
+    let mut end = max;
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}… ({} bytes in all)", &text[..end], text.len())
 }
 
 /// Column names or keys as an error message lists them: comma-separated, cut short.

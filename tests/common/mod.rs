@@ -43,6 +43,18 @@ pub fn flight_csv(duration_s: f64, seed: u64) -> Vec<u8> {
     }
 }
 
+/// A CSV body whose header names `columns` distinct columns and nothing a track needs, then
+/// one row: what a hostile client sends to test the header check.
+pub fn wide_csv(columns: usize) -> Vec<u8> {
+    let mut body = (0..columns)
+        .map(|i| format!("c{i}"))
+        .collect::<Vec<_>>()
+        .join(",")
+        .into_bytes();
+    body.extend_from_slice(b"\n0\n");
+    body
+}
+
 /// A simulated flight written by the binary: the track file's path.
 pub fn simulate(dir: &Path, extra: &[&str]) -> PathBuf {
     let out = dir.join("sim");
@@ -203,6 +215,12 @@ impl Server {
     /// Polls a job until `done` holds of it.
     pub async fn wait_job(&self, id: &str, done: impl Fn(&Value) -> bool) -> Value {
         wait_job(&self.http, &self.base, id, done).await
+    }
+
+    /// Submits `body` and waits for the job to end: the job.
+    pub async fn run_job(&self, body: Value) -> Value {
+        let job = self.submit_ok(body).await;
+        self.wait_job(job["id"].as_str().unwrap(), is_final).await
     }
 }
 
