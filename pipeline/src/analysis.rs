@@ -19,6 +19,7 @@ use crate::report::{GraphReport, InputSummary, Pattern, Report, SCHEMA, SegmentR
 use crate::resample::{Resampled, resample};
 use crate::segments::change_points;
 use crate::smooth::smooth_tracks;
+use crate::spatial::{distance_prior, pair_distances};
 use crate::topology::{Edge, Topology};
 use crate::tracks::Tracks;
 use crate::turns::turns_from_tracks;
@@ -467,7 +468,7 @@ pub fn infer(
     cancel: Cancel<'_>,
 ) -> Result<(CommGraph, Verdict), Cancelled> {
     let mut graph = graph_from_episodes(episodes, drones, positions, params, cancel)?;
-    weigh_links(&mut graph, episodes, params, cancel)?;
+    weigh_links(&mut graph, episodes, positions, params, cancel)?;
     let verdict = verdict_of(&graph, episodes, params);
     Ok((graph, verdict))
 }
@@ -482,6 +483,7 @@ const CLOSURE_BASIS: &str = "inferred: ring closure";
 fn weigh_links(
     graph: &mut CommGraph,
     episodes: &[Episode],
+    positions: &Positions<'_>,
     params: &Params,
     cancel: Cancel<'_>,
 ) -> Result<(), Cancelled> {
@@ -574,20 +576,31 @@ fn weigh_links(
     active.dedup();
     let local: HashMap<usize, usize> = active.iter().enumerate().map(|(i, &v)| (v, i)).collect();
     let local_links: Vec<(usize, usize)> = kept.iter().map(|(a, b)| (local[a], local[b])).collect();
-    let sub = Cascades::new(
+    let mut sub = Cascades::new(
         episodes,
         &active
             .iter()
             .map(|&v| graph.nodes[v].clone())
             .collect::<Vec<_>>(),
         graph.model,
-    );
-    if let Some(c) = ring_closure(&sub, active.len(), &local_links) {
+    )
+    .missed_at_latest();
+    // As in the search: a turn the detector missed explains its followers, so a closing link
+    // is not credited with turns whose parent went unseen.
+    sub.impute_missed(&local_links);
+    // Whether the closing pair flies as near as linked pairs do, where links follow distance.
+    let distances = pair_distances(episodes, &graph.nodes, positions);
+    let prior = distance_prior(&cascades, &links, &distances);
+    let spatial = |a: usize, b: usize| match (&prior, distances[active[a]][active[b]]) {
+        (Some(p), Some(d)) => p.log_ratio(d),
+        _ => 0.0,
+    };
+    if let Some(c) = ring_closure(&sub, active.len(), &local_links, &spatial) {
         let (a, b) = (active[c.ends.0], active[c.ends.1]);
         let (na, nb) = (graph.nodes[a].clone(), graph.nodes[b].clone());
         let (together, lead) = cascades.lead(a, b);
         let (src, dst) = if lead >= 0.0 { (&na, &nb) } else { (&nb, &na) };
-        let why = if c.survival_ll > -1.0 {
+        let timing = if c.survival_ll > -1.0 {
             format!(
                 "{na} and {nb}, the ends of the chain, turn together ({:.2} s apart on average over \
                  {together} manoeuvres), as a ring's two farthest drones do from any leader and a \
@@ -601,6 +614,16 @@ fn weigh_links(
                 c.survival_ll
             )
         };
+        let place = match distances[a][b] {
+            Some(d) if c.spatial_ll.abs() >= 0.5 => format!(
+                "; they fly {d:.1} m apart, {} for a linked pair here (the distance weighs {:.1}:1 {} the link)",
+                if c.spatial_ll > 0.0 { "near" } else { "far" },
+                c.spatial_ll.abs().exp(),
+                if c.spatial_ll > 0.0 { "for" } else { "against" },
+            ),
+            _ => String::new(),
+        };
+        let why = format!("{timing}{place}");
         graph.ring_closure = Some(c.ring);
         graph.notes.push(format!(
             "ring {:.2}, line {:.2}: the closing link {na}–{nb} never carries a manoeuvre first; {why}",
@@ -830,4 +853,130 @@ fn segments(
         });
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::turns::TurnEvent;
+
+    /// A line of nine drones, 0–1–…–8, led from its middle drone 4, with per-hop delays
+    /// uniform in [0.7, 1.3] s; drone `hidden`'s turn is left out of the episodes in `missed`.
+    fn line_led_from_its_middle(hidden: usize, missed: &[usize]) -> (Vec<Episode>, Vec<String>) {
+        let mut state: u64 = 0x853c_49e6_748f_ea9b;
+        let mut delay = move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            0.7 + 0.6 * ((state >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        let nodes: Vec<String> = (0..9).map(|i| i.to_string()).collect();
+        let mut episodes = Vec::new();
+        for e in 0..24 {
+            let mut t = [20.0 * e as f64; 9];
+            for k in (0..4).rev() {
+                t[k] = t[k + 1] + delay();
+            }
+            for k in 5..9 {
+                t[k] = t[k - 1] + delay();
+            }
+            let mut turns: Vec<TurnEvent> = (0..9)
+                .filter(|&d| !(d == hidden && missed.contains(&e)))
+                .map(|d| TurnEvent::seen(&nodes[d], t[d]))
+                .collect();
+            turns.sort_by(|a, b| a.t.total_cmp(&b.t));
+            episodes.push(Episode { turns });
+        }
+        (episodes, nodes)
+    }
+
+    /// Drones hovering where `place` puts drone `k`, for 500 s.
+    fn hovering(place: impl Fn(usize) -> [f64; 3]) -> Vec<Resampled> {
+        (0..9)
+            .map(|k| Resampled {
+                id: k.to_string(),
+                segments: vec![crate::resample::Segment {
+                    start: 0,
+                    dt_s: 1.0,
+                    points: vec![place(k); 500],
+                }],
+            })
+            .collect()
+    }
+
+    #[test]
+    fn where_links_follow_distance_a_chain_whose_ends_meet_closes() {
+        let (episodes, nodes) = line_led_from_its_middle(0, &[]);
+        let closure = |tracks: &[Resampled]| {
+            let (graph, _) = infer(
+                &episodes,
+                &nodes,
+                &Positions::new(tracks),
+                &Params::default(),
+                Cancel::NEVER,
+            )
+            .unwrap();
+            (
+                graph.ring_closure.expect("the graph is a path"),
+                graph.notes,
+            )
+        };
+        let (unplaced, _) = closure(&[]);
+        // The chain bent round a circle, its ends side by side.
+        let circle = hovering(|k| {
+            let a = std::f64::consts::TAU * k as f64 / 9.0;
+            [3.0 * a.cos(), 3.0 * a.sin(), 1.0]
+        });
+        let (bent, notes) = closure(&circle);
+        assert!(
+            bent > unplaced + 0.02,
+            "ring {bent:.3} bent, {unplaced:.3} unplaced"
+        );
+        assert!(
+            notes.iter().any(|n| n.contains("near for a linked pair")),
+            "{notes:?}"
+        );
+        // The chain along a row, its ends 8 m apart.
+        let (straight, notes) = closure(&hovering(|k| [k as f64, 0.0, 1.0]));
+        assert!(
+            straight < unplaced - 0.02,
+            "ring {straight:.3} in a row, {unplaced:.3} unplaced"
+        );
+        assert!(
+            notes.iter().any(|n| n.contains("far for a linked pair")),
+            "{notes:?}"
+        );
+    }
+
+    #[test]
+    fn a_missed_turn_is_no_evidence_for_a_closing_link() {
+        let closure = |hidden: usize, missed: &[usize]| {
+            let (episodes, nodes) = line_led_from_its_middle(hidden, missed);
+            let (graph, _) = infer(
+                &episodes,
+                &nodes,
+                &Positions::new(&[]),
+                &Params::default(),
+                Cancel::NEVER,
+            )
+            .unwrap();
+            graph.ring_closure.expect("the graph is a path")
+        };
+        let seen = closure(0, &[]);
+        let some = [1, 4, 7, 10, 13, 16, 19, 22];
+        // With the end's parent missed, the end's turn is explained by the parent put in where
+        // the flood says it must lie, not by the other end: the odds of the ring do not rise.
+        let parent = closure(1, &some);
+        assert!(
+            parent <= seen + 0.05,
+            "ring {parent:.3} with the parent missed, {seen:.3} seen"
+        );
+        // With the end itself missed, the time put in for it is no evidence against the link
+        // either: the odds of the ring do not fall.
+        let end = closure(0, &some);
+        assert!(
+            end >= seen - 0.05,
+            "ring {end:.3} with the end missed, {seen:.3} seen"
+        );
+    }
 }

@@ -64,7 +64,14 @@
 //! drones), a ring from any leader: among labelled graphs there are `n!/2` lines and
 //! `(n−1)!/2` rings, so a path centred on its leader is a ring with odds `n · exp(ΔlnL)`
 //! against a line, where `ΔlnL` is the survival evidence of the closing link (two ends that
-//! turn a hop apart contradict it). [`ring_closure`] makes that decision and says why.
+//! turn a hop apart contradict it). Where the swarm's links follow distance, the ends' distance
+//! weighs in too: a ring's ends meet, a line's need not ([`crate::spatial`] learns from the
+//! pairs the timing decides how far links follow distance, and gives the ends' likelihood
+//! ratio `ΔlnD`; zero where they do not). So the odds are `n · exp(ΔlnL + ΔlnD)`.
+//! [`ring_closure`] makes that decision and says why. The evidence is taken with the turns the
+//! detector missed put in ([`Cascades::impute_missed`]), so that an end whose parent went
+//! unseen is not explained by the other end instead, and a missed turn, whose own time is no
+//! evidence, contradicts a link no further than the latest time its interval allows.
 
 use std::collections::{BTreeSet, HashMap};
 
@@ -109,6 +116,9 @@ pub(crate) struct Cascades {
     episodes: Vec<Vec<Turn>>,
     /// Per episode, per node: index of its turn, or `usize::MAX`.
     at: Vec<Vec<usize>>,
+    /// Whether a missed turn's survival evidence is taken at the latest time its interval
+    /// allows instead of its middle ([`Cascades::missed_at_latest`]).
+    missed_at_latest: bool,
 }
 
 fn key(a: usize, b: usize) -> (usize, usize) {
@@ -152,6 +162,7 @@ impl Cascades {
             unseen: model.unseen(),
             episodes: eps,
             at,
+            missed_at_latest: false,
         }
     }
 
@@ -175,7 +186,10 @@ impl Cascades {
             let mut added = Vec::new();
             // When a neighbour of the first seen turner is missing, the manoeuvre may have
             // started with a turn nobody saw, up to a hop before the first one seen.
-            let first = turns[0];
+            let Some(&first) = turns.first() else {
+                // None of its turns is among these drones.
+                continue;
+            };
             let lead_missed = adj[first.node].iter().any(|&w| pos[w] == usize::MAX);
             let earliest_start = if lead_missed {
                 first.lo - self.model.hi
@@ -215,6 +229,17 @@ impl Cascades {
                 pos[t.node] = k;
             }
         }
+    }
+
+    /// Takes a missed turn's survival evidence at the latest time its interval allows: a link
+    /// from it is contradicted no further than that time would. For the closing link of a
+    /// chain, which the path's shape proposes and only contradiction can refuse: the interval
+    /// of a missed turn reaches back a hop before the manoeuvre's first seen turn, so its
+    /// middle would refuse the link for a time nobody saw. The link search keeps the middle,
+    /// where an uncle must not gain from a parent's missed turn.
+    pub(crate) fn missed_at_latest(mut self) -> Self {
+        self.missed_at_latest = true;
+        self
     }
 
     /// The robust delay density: the learned law, with [`OUTLIER_SHARE`] of the lags anywhere
@@ -283,7 +308,12 @@ impl Cascades {
                 return;
             }
             let p = self.episodes[e][j];
-            let lag = me.mid() - p.mid();
+            let lag = me.mid()
+                - if p.seen || !self.missed_at_latest {
+                    p.mid()
+                } else {
+                    p.hi
+                };
             if me.hi - p.lo <= 0.0 {
                 // Turned after v: its message came too late to matter.
                 return;
@@ -435,7 +465,7 @@ impl Cascades {
 /// A link and its posterior probability given the others.
 pub(crate) type WeighedLink = ((usize, usize), f64);
 
-fn sigmoid(x: f64) -> f64 {
+pub(crate) fn sigmoid(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
 }
 
@@ -448,14 +478,18 @@ pub(crate) struct Closure {
     pub(crate) ring: f64,
     /// The closing link's log-likelihood change (survival evidence; ≤ 0).
     pub(crate) survival_ll: f64,
+    /// The log likelihood ratio of a link between the ends from where they fly.
+    pub(crate) spatial_ll: f64,
 }
 
 /// When `links` form a path over `n` drones whose every episode started at its middle drone,
-/// the odds of the ring that closes it against the line it is.
+/// the odds of the ring that closes it against the line it is. `prior` is the log likelihood
+/// ratio of a link between two drones from where they fly ([`crate::spatial`]; zero for none).
 pub(crate) fn ring_closure(
     cascades: &Cascades,
     n: usize,
     links: &[(usize, usize)],
+    prior: &dyn Fn(usize, usize) -> f64,
 ) -> Option<Closure> {
     if n < 4 || links.len() != n - 1 {
         return None;
@@ -489,11 +523,13 @@ pub(crate) fn ring_closure(
     // turned. Ends that turn a hop or more apart (a line led from anywhere but its middle, or
     // from changing drones) contradict it; ends that turn together do not.
     let survival_ll = cascades.toggle_gain(&adj, a, b);
-    let log_odds = (n as f64).ln() + survival_ll;
+    let spatial_ll = prior(a, b);
+    let log_odds = (n as f64).ln() + survival_ll + spatial_ll;
     Some(Closure {
         ends: (a, b),
         ring: sigmoid(log_odds),
         survival_ll,
+        spatial_ll,
     })
 }
 

@@ -12,6 +12,7 @@
 //! - [`episodes`]: turns grouped into manoeuvres (cascades).
 //! - [`graph`]: the communication graph from the cascades, with the per-hop delay;
 //!   [`correlation`]: lagged heading correlation, evidence where turns are few.
+//!   [`spatial`]: how far links follow distance, for the links the timing cannot see.
 //! - [`metrics`]: degrees, density, clustering, betweenness, critical drones.
 //! - [`classify`]: template scores and the verdict.
 //! - [`segments`]: changes of topology over time.
@@ -42,6 +43,7 @@ pub mod report;
 pub mod resample;
 pub mod segments;
 pub mod smooth;
+pub mod spatial;
 pub mod stereo;
 pub mod topology;
 pub mod track;
