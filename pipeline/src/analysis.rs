@@ -588,12 +588,22 @@ fn weigh_links(
     // As in the search: a turn the detector missed explains its followers, so a closing link
     // is not credited with turns whose parent went unseen.
     sub.impute_missed(&local_links);
-    // Whether the closing pair flies as near as linked pairs do, where links follow distance.
-    let distances = pair_distances(episodes, &graph.nodes, positions);
-    let prior = distance_prior(&cascades, &links, &distances);
-    let spatial = |a: usize, b: usize| match (&prior, distances[active[a]][active[b]]) {
-        (Some(p), Some(d)) => p.log_ratio(d),
-        _ => 0.0,
+    // Whether the closing pair flies as near as linked pairs do, where links follow distance
+    // (learned only when there is a path to close: it weighs every pair).
+    let learned = std::cell::OnceCell::new();
+    let learn = || {
+        learned.get_or_init(|| {
+            let distances = pair_distances(episodes, &graph.nodes, positions);
+            let prior = distance_prior(&cascades, &links, &distances);
+            (distances, prior)
+        })
+    };
+    let spatial = |a: usize, b: usize| {
+        let (distances, prior) = learn();
+        match (prior, distances[active[a]][active[b]]) {
+            (Some(p), Some(d)) => p.log_ratio(d),
+            _ => 0.0,
+        }
     };
     if let Some(c) = ring_closure(&sub, active.len(), &local_links, &spatial) {
         let (a, b) = (active[c.ends.0], active[c.ends.1]);
@@ -614,7 +624,7 @@ fn weigh_links(
                 c.survival_ll
             )
         };
-        let place = match distances[a][b] {
+        let place = match learn().0[a][b] {
             Some(d) if c.spatial_ll.abs() >= 0.5 => format!(
                 "; they fly {d:.1} m apart, {} for a linked pair here (the distance weighs {:.1}:1 {} the link)",
                 if c.spatial_ll > 0.0 { "near" } else { "far" },
