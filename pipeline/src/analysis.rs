@@ -523,7 +523,7 @@ fn weigh_links(
         .filter(|_| resolved)
         .filter(|&(&(a, b), &mass)| {
             mass >= min_support && {
-                let (together, _) = cascades.lead(a, b);
+                let together = cascades.lead(a, b).together;
                 together > 0 && mass >= min_rate * together as f64
             }
         })
@@ -543,7 +543,7 @@ fn weigh_links(
             let a_led = 2 * c.led_by_first >= c.count;
             (a_led, c.lag_sum / c.count as f64)
         } else {
-            let (_, l) = cascades.lead(a, b);
+            let l = cascades.lead(a, b).mean_s;
             (l >= 0.0, l.abs())
         };
         let (src, dst) = if first { (a, b) } else { (b, a) };
@@ -608,14 +608,19 @@ fn weigh_links(
     if let Some(c) = ring_closure(&sub, active.len(), &local_links, &spatial) {
         let (a, b) = (active[c.ends.0], active[c.ends.1]);
         let (na, nb) = (graph.nodes[a].clone(), graph.nodes[b].clone());
-        let (together, lead) = cascades.lead(a, b);
-        let (src, dst) = if lead >= 0.0 { (&na, &nb) } else { (&nb, &na) };
+        let lead = cascades.lead(a, b);
+        let together = lead.together;
+        let (src, dst) = if lead.mean_s >= 0.0 {
+            (&na, &nb)
+        } else {
+            (&nb, &na)
+        };
         let timing = if c.survival_ll > -1.0 {
             format!(
                 "{na} and {nb}, the ends of the chain, turn together ({:.2} s apart on average over \
                  {together} manoeuvres), as a ring's two farthest drones do from any leader and a \
                  line's ends only from its middle drone",
-                lead.abs()
+                lead.apart_s
             )
         } else {
             format!(
@@ -646,7 +651,7 @@ fn weigh_links(
                 target: dst.clone(),
                 weight: c.ring,
                 support: 0,
-                lag_s: lead.abs(),
+                lag_s: lead.apart_s,
                 basis: format!("{CLOSURE_BASIS}: {why}"),
             });
         }

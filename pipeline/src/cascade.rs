@@ -361,10 +361,12 @@ impl Cascades {
         gain
     }
 
-    /// Over the episodes where both turned: how many, and the mean time from `a`'s turn to
-    /// `b`'s, seconds (negative when `b` turned first).
-    pub(crate) fn lead(&self, a: usize, b: usize) -> (usize, f64) {
+    /// Over the episodes where both turned (seen): how many, the mean time from `a`'s turn to
+    /// `b`'s, seconds (negative when `b` turned first), and the mean time between them
+    /// whichever turned first.
+    pub(crate) fn lead(&self, a: usize, b: usize) -> Lead {
         let mut sum = 0.0;
+        let mut apart = 0.0;
         let mut count = 0;
         for (e, pos) in self.at.iter().enumerate() {
             let (i, j) = (pos[a], pos[b]);
@@ -376,9 +378,15 @@ impl Cascades {
                 continue;
             }
             sum += y.mid() - x.mid();
+            apart += (y.mid() - x.mid()).abs();
             count += 1;
         }
-        (count, if count > 0 { sum / count as f64 } else { 0.0 })
+        let mean = |v: f64| if count > 0 { v / count as f64 } else { 0.0 };
+        Lead {
+            together: count,
+            mean_s: mean(sum),
+            apart_s: mean(apart),
+        }
     }
 
     /// The link search: from `start`, the links that carried turns, toggles the link of best
@@ -460,6 +468,17 @@ impl Cascades {
         out.sort_by_key(|x| x.0);
         Ok(out)
     }
+}
+
+/// How two drones' turns relate over the episodes where both were seen to turn.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Lead {
+    /// Episodes in which both turned.
+    pub(crate) together: usize,
+    /// Mean time from the first drone's turn to the second's, seconds.
+    pub(crate) mean_s: f64,
+    /// Mean time between their turns, whichever came first, seconds.
+    pub(crate) apart_s: f64,
 }
 
 /// A link and its posterior probability given the others.

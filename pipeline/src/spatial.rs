@@ -67,7 +67,7 @@ pub(crate) fn distance_prior(
             let Some(d) = *d else {
                 continue;
             };
-            if cascades.lead(a, b).0 == 0 {
+            if cascades.lead(a, b).together == 0 {
                 continue;
             }
             let linked = adj[a].contains(&b);
