@@ -6,10 +6,13 @@
 //! figures are its "percentage of pattern" per experiment (section 5.1); its turn precision and
 //! recall were 73-76 %.
 
+use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::AtomicBool;
 
 use clap::Args;
+
+use crate::simulate::{Format, files, write_files};
 use swarmtopo_pipeline::evaluate::evaluate;
 use swarmtopo_pipeline::{Params, Topology, TrackInput, analyze};
 use swarmtopo_sim::{
@@ -41,6 +44,11 @@ pub struct ExperimentsArgs {
     /// With --camera: frames per second of the rendered clips.
     #[arg(long, default_value_t = 15.0)]
     pub fps: f64,
+    /// List the runs whose verdict was wrong (with a change of topology: segments right for
+    /// less than 90 % of the flight) after the tables, and write each one's tracks.csv and
+    /// truth.json into DIR/ROW-SEED/ to analyse it again.
+    #[arg(long, value_name = "DIR")]
+    pub keep_wrong: Option<std::path::PathBuf>,
 }
 
 /// One row of the table.
@@ -367,6 +375,10 @@ fn rows(duration: f64) -> Vec<Row> {
     rows
 }
 
+/// A run is listed (and kept) by `--keep-wrong` when its verdict score is below this: a wrong
+/// whole-flight verdict, or segments right for less than this share of a flight with a change.
+const KEPT_BELOW: f64 = 0.9;
+
 /// The scores of one run.
 #[derive(Debug, Clone, Copy)]
 struct Outcome {
@@ -386,7 +398,7 @@ struct Outcome {
     share: f64,
 }
 
-fn run_one(cfg: &SimConfig, params: &Params) -> anyhow::Result<Outcome> {
+fn run_one(cfg: &SimConfig, params: &Params, keep: Option<&Path>) -> anyhow::Result<Outcome> {
     let run = simulate(cfg)?;
     let TrackInput::Labeled(tracks) = &run.observed else {
         anyhow::bail!("labeled output expected")
@@ -397,6 +409,9 @@ fn run_one(cfg: &SimConfig, params: &Params) -> anyhow::Result<Outcome> {
         Some(seg) => seg.agreement,
         None => f64::from(u8::from(ev.verdict_correct)),
     };
+    if let Some(dir) = keep.filter(|_| verdict < KEPT_BELOW) {
+        write_files(dir, &files(&run, Format::Csv))?;
+    }
     Ok(Outcome {
         verdict,
         truth: ev.segments.is_none().then_some(ev.truth_topology),
@@ -614,12 +629,21 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     let started = std::time::Instant::now();
+    let keep = |r: usize, seed: u64| {
+        args.keep_wrong
+            .as_ref()
+            .map(|d| d.join(format!("{}-{seed}", r + 1)))
+    };
     let outcomes = parallel(jobs.len(), threads, &|i| {
         let (r, seed) = jobs[i];
-        run_one(&(rows[r].config)(seed), &params)
+        run_one(&(rows[r].config)(seed), &params, keep(r, seed).as_deref())
     })?;
     let mut results: Vec<Vec<Outcome>> = vec![Vec::new(); rows.len()];
-    for (&(r, _), o) in jobs.iter().zip(outcomes) {
+    let mut wrong = Vec::new();
+    for (&(r, seed), o) in jobs.iter().zip(outcomes) {
+        if o.verdict < KEPT_BELOW {
+            wrong.push((r, seed, o));
+        }
         results[r].push(o);
     }
     println!(
@@ -670,6 +694,27 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
     print!("{}", confusion_table(&every));
     println!();
     print!("{}", calibration_table(&every));
+    if args.keep_wrong.is_some() {
+        println!();
+        println!(
+            "| run (row-seed) | experiment | truth | verdict | confidence | edge P | edge F1 |"
+        );
+        println!("|---|---|---|---|---|---|---|");
+        for (r, seed, o) in &wrong {
+            let truth = o
+                .truth
+                .map_or_else(|| "change".to_string(), |t| t.to_string());
+            println!(
+                "| {}-{seed} | {} | {truth} | {} | {:.2} | {:.2} | {:.2} |",
+                r + 1,
+                rows[*r].name,
+                o.found,
+                o.confidence,
+                o.precision,
+                o.f1
+            );
+        }
+    }
     Ok(())
 }
 

@@ -419,7 +419,8 @@ fn render(args: &SimulateArgs, cfg: &SimConfig, run: &SimRun, path: &Path) -> an
     Ok(())
 }
 
-fn write_files(dir: &Path, files: &[(&str, String)]) -> anyhow::Result<()> {
+/// Writes each (name, body) into `dir`, created if missing.
+pub fn write_files(dir: &Path, files: &[(&str, String)]) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     for (name, body) in files {
         let path = dir.join(name);

@@ -534,8 +534,18 @@ fn smooth_writes_each_drones_points_in_time_order() {
 }
 
 #[test]
-fn experiments_print_the_table() {
-    let o = swarmtopo(&["experiments", "--seeds", "1", "--duration", "60"]);
+fn experiments_print_the_table_and_keep_the_wrong_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let keep = tmp.path().join("wrong");
+    let o = swarmtopo(&[
+        "experiments",
+        "--seeds",
+        "1",
+        "--duration",
+        "60",
+        "--keep-wrong",
+        keep.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("| experiment | paper |"));
@@ -544,4 +554,34 @@ fn experiments_print_the_table() {
         "{text}"
     );
     assert!(text.contains("over the rows with a target"));
+    // Every listed run has its files, and analysing them again gives the same wrong verdict.
+    let listed: Vec<&str> = text
+        .lines()
+        .skip_while(|l| !l.starts_with("| run (row-seed) |"))
+        .skip(2)
+        .filter_map(|l| l.strip_prefix("| ")?.split(' ').next())
+        .collect();
+    // 0.02 s per hop is below what turn times resolve: that row's run is always listed.
+    assert!(listed.contains(&"6-1"), "{text}");
+    let mut kept: Vec<String> = std::fs::read_dir(&keep)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    kept.sort();
+    let mut sorted: Vec<String> = listed.iter().map(|s| s.to_string()).collect();
+    sorted.sort();
+    assert_eq!(kept, sorted);
+    let run = keep.join("6-1");
+    let again = swarmtopo(&[
+        "analyze",
+        run.join("tracks.csv").to_str().unwrap(),
+        "--truth",
+        run.join("truth.json").to_str().unwrap(),
+    ]);
+    assert!(again.status.success());
+    assert!(
+        String::from_utf8_lossy(&again.stdout).contains("verdict wrong"),
+        "{}",
+        String::from_utf8_lossy(&again.stdout)
+    );
 }
