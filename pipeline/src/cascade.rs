@@ -30,7 +30,10 @@
 //! A drone that did not turn in an episode although a neighbour did was missed by the turn
 //! detector (flooding reaches every neighbour): its turn enters as the interval the flood
 //! allows ([`Cascades::impute_missed`]), so a missed parent does not hand its followers to an
-//! uncle or a sibling that happens to fit.
+//! uncle or a sibling that happens to fit. Its own time is no evidence: its link's survival is
+//! averaged over every lag that interval allows, rather than taken at the interval's middle
+//! (which reaches a hop before the manoeuvre's first seen turn and would refuse a second
+//! parent for a time nobody saw).
 //!
 //! ## The search
 //! Each link is a parameter with a prior: a swarm's graph is sparse and connected. Of the
@@ -262,6 +265,28 @@ impl Cascades {
         ((1.0 - OUTLIER_SHARE) * self.model.survival(lag) + OUTLIER_SHARE * tail).max(MIN_SURVIVAL)
     }
 
+    /// The robust survival averaged over lags in `[a, b]`, for a turn whose time is only known
+    /// to lie in an interval.
+    fn mean_survival(&self, a: f64, b: f64) -> f64 {
+        if b - a < 1e-6 {
+            return self.survival(0.5 * (a + b));
+        }
+        let span = TAIL_SPAN * self.model.hi.max(1e-3);
+        // ∫ of the tail's survival, clamp(1 − x/span, 0, 1).
+        let tail_integral = |x: f64| {
+            if x <= 0.0 {
+                x
+            } else if x <= span {
+                x - x * x / (2.0 * span)
+            } else {
+                0.5 * span
+            }
+        };
+        let tail = (tail_integral(b) - tail_integral(a)) / (b - a);
+        ((1.0 - OUTLIER_SHARE) * self.model.mean_survival(a, b) + OUTLIER_SHARE * tail)
+            .max(MIN_SURVIVAL)
+    }
+
     /// Episodes with a cascade.
     pub(crate) fn len(&self) -> usize {
         self.episodes.len()
@@ -308,18 +333,20 @@ impl Cascades {
                 return;
             }
             let p = self.episodes[e][j];
-            let lag = me.mid()
-                - if p.seen || !self.missed_at_latest {
-                    p.mid()
-                } else {
-                    p.hi
-                };
             if me.hi - p.lo <= 0.0 {
                 // Turned after v: its message came too late to matter.
                 return;
             }
             let f = self.density((me.lo, me.hi), (p.lo, p.hi));
-            let s = self.survival(lag);
+            let s = if !p.seen && self.missed_at_latest {
+                self.survival(me.mid() - p.hi)
+            } else if p.seen {
+                self.survival(me.mid() - p.mid())
+            } else {
+                // A missed turn's time is no evidence: averaged over every lag its interval
+                // allows.
+                self.mean_survival(me.lo - p.hi, me.hi - p.lo)
+            };
             parts.push((f, s.ln()));
         };
         for &u in nb {
@@ -679,10 +706,10 @@ mod tests {
         assert_eq!(carried[&(0, 1)].count, 20);
     }
 
-    #[test]
-    fn a_second_parent_is_added_and_an_uncle_is_not() {
-        // Leader 0; 1 and 2 hear from it; 3 hears from both 1 and 2 (a mesh's second parent),
-        // 4 from 1 only (2 is its uncle). Delays uniform in [0.7, 1.3] s per link and manoeuvre.
+    /// Leader 0; 1 and 2 hear from it; 3 hears from both 1 and 2 (a mesh's second parent), 4
+    /// from 1 only (2 is its uncle). Delays uniform in [0.7, 1.3] s per link and manoeuvre;
+    /// 2's turn is not seen in the episodes of `missed`.
+    fn second_parent_and_uncle(missed: &[usize]) -> (Vec<Episode>, Vec<String>) {
         let mut delay = delays(0x9e37_79b9_7f4a_7c15);
         let nodes: Vec<String> = (0..5).map(|i| i.to_string()).collect();
         let mut episodes = Vec::new();
@@ -694,19 +721,28 @@ mod tests {
             let mut turns: Vec<TurnEvent> = [t0, t1, t2, t3, t4]
                 .iter()
                 .enumerate()
+                .filter(|&(d, _)| !(d == 2 && missed.contains(&e)))
                 .map(|(d, &t)| TurnEvent::seen(&nodes[d], t))
                 .collect();
             turns.sort_by(|a, b| a.t.total_cmp(&b.t));
             episodes.push(Episode { turns });
         }
+        (episodes, nodes)
+    }
+
+    /// The search from one parent per drone (what the attribution found), with 2's turns in
+    /// `missed` put in where the flood allows: the second parent 2–3 is added, the uncle 2–4
+    /// is not, and no link is lost.
+    fn second_parent_kept_and_uncle_refused(missed: &[usize]) {
+        let (episodes, nodes) = second_parent_and_uncle(missed);
         let model = DelayModel {
             lo: 0.7,
             hi: 1.3,
             blur: 0.05,
         };
-        let cascades = Cascades::new(&episodes, &nodes, model);
-        // What the attribution found: one parent per drone.
         let start = [(0, 1), (0, 2), (1, 3), (1, 4)];
+        let mut cascades = Cascades::new(&episodes, &nodes, model);
+        cascades.impute_missed(&start);
         let found = cascades
             .search(&start, &[(2, 3), (2, 4)], Cancel::NEVER)
             .unwrap();
@@ -719,5 +755,18 @@ mod tests {
         for link in start {
             assert!(kept.contains(&link), "{link:?} is lost: {found:?}");
         }
+    }
+
+    #[test]
+    fn a_second_parent_is_added_and_an_uncle_is_not() {
+        second_parent_kept_and_uncle_refused(&[]);
+    }
+
+    #[test]
+    fn a_second_parent_whose_turn_was_missed_is_still_added() {
+        // 2's turn missed in a third of the manoeuvres: its time there is no evidence against
+        // the link to 3 (taken at the middle of the interval the flood allows, a hop before
+        // the leader's turn, it would refuse the link).
+        second_parent_kept_and_uncle_refused(&(0..30).filter(|e| e % 3 == 1).collect::<Vec<_>>());
     }
 }

@@ -122,6 +122,25 @@ impl DelayModel {
         (1.0 - below).clamp(0.0, 1.0)
     }
 
+    /// The survival averaged over lags in `[a, b]`: the chance that a message has not arrived
+    /// when the lag is only known to lie in that interval (a turn made out of sight).
+    pub(crate) fn mean_survival(&self, a: f64, b: f64) -> f64 {
+        if b - a < 1e-6 {
+            return self.survival(0.5 * (a + b));
+        }
+        let s = self.blur;
+        let w = self.hi - self.lo;
+        // ∫ F, with F the delay's distribution function.
+        let big_f = |x: f64| {
+            if w < 1e-6 {
+                s * cdf_integral((x - 0.5 * (self.lo + self.hi)) / s)
+            } else {
+                s * s * (cdf_integral2((x - self.lo) / s) - cdf_integral2((x - self.hi) / s)) / w
+            }
+        };
+        (1.0 - (big_f(b) - big_f(a)) / (b - a)).clamp(0.0, 1.0)
+    }
+
     /// The density of "the first message came from a drone whose turn was not seen": as
     /// unlikely as a lag three spreads past the window, and never below a thousandth of the
     /// density at the window's middle.
@@ -896,6 +915,49 @@ mod tests {
             .collect();
         v.sort();
         v
+    }
+
+    #[test]
+    fn the_mean_survival_is_the_survival_averaged_over_the_interval() {
+        for model in [
+            DelayModel {
+                lo: 0.7,
+                hi: 1.3,
+                blur: 0.08,
+            },
+            DelayModel {
+                lo: 1.0,
+                hi: 1.0,
+                blur: 0.1,
+            },
+        ] {
+            for (a, b) in [(-0.5, 0.4), (0.2, 1.1), (0.9, 2.5), (1.0, 1.0)] {
+                let steps = 20_000;
+                let h = (b - a) / f64::from(steps);
+                let numeric = if h == 0.0 {
+                    model.survival(a)
+                } else {
+                    (0..steps)
+                        .map(|i| model.survival(a + (f64::from(i) + 0.5) * h))
+                        .sum::<f64>()
+                        / f64::from(steps)
+                };
+                let closed = model.mean_survival(a, b);
+                assert!(
+                    (closed - numeric).abs() < 1e-6,
+                    "{model:?} over [{a}, {b}]: {closed} against {numeric}"
+                );
+            }
+        }
+        // Wholly before the shortest delay nothing can have arrived; wholly after the longest,
+        // everything has.
+        let m = DelayModel {
+            lo: 0.7,
+            hi: 1.3,
+            blur: 0.05,
+        };
+        assert!((m.mean_survival(-1.0, 0.3) - 1.0).abs() < 1e-9);
+        assert!(m.mean_survival(1.8, 3.0) < 1e-9);
     }
 
     #[test]
