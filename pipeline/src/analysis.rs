@@ -878,13 +878,7 @@ mod tests {
     /// A line of nine drones, 0–1–…–8, led from its middle drone 4, with per-hop delays
     /// uniform in [0.7, 1.3] s; drone `hidden`'s turn is left out of the episodes in `missed`.
     fn line_led_from_its_middle(hidden: usize, missed: &[usize]) -> (Vec<Episode>, Vec<String>) {
-        let mut state: u64 = 0x853c_49e6_748f_ea9b;
-        let mut delay = move || {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            0.7 + 0.6 * ((state >> 11) as f64 / (1u64 << 53) as f64)
-        };
+        let mut delay = crate::cascade::tests::delays(0x853c_49e6_748f_ea9b);
         let nodes: Vec<String> = (0..9).map(|i| i.to_string()).collect();
         let mut episodes = Vec::new();
         for e in 0..24 {

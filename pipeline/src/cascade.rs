@@ -120,7 +120,7 @@ pub(crate) struct Cascades {
     /// Per episode, per node: index of its turn, or `usize::MAX`.
     at: Vec<Vec<usize>>,
     /// Whether a missed turn's survival evidence is taken at the latest time its interval
-    /// allows instead of its middle ([`Cascades::missed_at_latest`]).
+    /// allows instead of averaged over it ([`Cascades::missed_at_latest`]).
     missed_at_latest: bool,
 }
 
@@ -237,9 +237,10 @@ impl Cascades {
     /// Takes a missed turn's survival evidence at the latest time its interval allows: a link
     /// from it is contradicted no further than that time would. For the closing link of a
     /// chain, which the path's shape proposes and only contradiction can refuse: the interval
-    /// of a missed turn reaches back a hop before the manoeuvre's first seen turn, so its
-    /// middle would refuse the link for a time nobody saw. The link search keeps the middle,
-    /// where an uncle must not gain from a parent's missed turn.
+    /// of a missed turn reaches back a hop before the manoeuvre's first seen turn, so the
+    /// closure counts against the link only what the latest of those times allows. The link
+    /// search averages over the interval, where an uncle must not gain from a parent's missed
+    /// turn.
     pub(crate) fn missed_at_latest(mut self) -> Self {
         self.missed_at_latest = true;
         self
@@ -627,12 +628,12 @@ impl Cascades {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::turns::TurnEvent;
 
     /// Per-hop delays uniform in [0.7, 1.3] s from a fixed pseudo-random sequence.
-    fn delays(mut state: u64) -> impl FnMut() -> f64 {
+    pub(crate) fn delays(mut state: u64) -> impl FnMut() -> f64 {
         move || {
             state = state
                 .wrapping_mul(6_364_136_223_846_793_005)

@@ -128,17 +128,20 @@ impl DelayModel {
         if b - a < 1e-6 {
             return self.survival(0.5 * (a + b));
         }
+        let big_f = |x| self.distribution_integral(x);
+        (1.0 - (big_f(b) - big_f(a)) / (b - a)).clamp(0.0, 1.0)
+    }
+
+    /// An antiderivative of the delay's distribution function `F` (and so a second one of its
+    /// density).
+    fn distribution_integral(&self, x: f64) -> f64 {
         let s = self.blur;
         let w = self.hi - self.lo;
-        // ∫ F, with F the delay's distribution function.
-        let big_f = |x: f64| {
-            if w < 1e-6 {
-                s * cdf_integral((x - 0.5 * (self.lo + self.hi)) / s)
-            } else {
-                s * s * (cdf_integral2((x - self.lo) / s) - cdf_integral2((x - self.hi) / s)) / w
-            }
-        };
-        (1.0 - (big_f(b) - big_f(a)) / (b - a)).clamp(0.0, 1.0)
+        if w < 1e-6 {
+            s * cdf_integral((x - 0.5 * (self.lo + self.hi)) / s)
+        } else {
+            s * s * (cdf_integral2((x - self.lo) / s) - cdf_integral2((x - self.hi) / s)) / w
+        }
     }
 
     /// The density of "the first message came from a drone whose turn was not seen": as
@@ -180,13 +183,7 @@ impl DelayModel {
             (true, false) => self.mean_density(c0 - p1, c0 - p0),
             (false, true) => self.mean_density(c0 - p0, c1 - p0),
             (false, false) => {
-                let w = (self.hi - self.lo).max(1e-4);
-                let s = self.blur;
-                // N is an antiderivative of the density's antiderivative.
-                let n = |x: f64| {
-                    s * s * (cdf_integral2((x - self.lo) / s) - cdf_integral2((x - self.hi) / s))
-                        / w
-                };
+                let n = |x| self.distribution_integral(x);
                 let double = (n(c1 - p0) - n(c1 - p1)) - (n(c0 - p0) - n(c0 - p1));
                 (double / (wc * wp)).max(0.0)
             }
@@ -958,6 +955,42 @@ mod tests {
         };
         assert!((m.mean_survival(-1.0, 0.3) - 1.0).abs() < 1e-9);
         assert!(m.mean_survival(1.8, 3.0) < 1e-9);
+    }
+
+    #[test]
+    fn two_hidden_turns_are_weighed_under_a_fixed_delay_too() {
+        // The density of a child's turn in [c0, c1] given a parent's in [p0, p1] is the
+        // density averaged over both intervals, also when the delay is given exactly.
+        for model in [
+            DelayModel {
+                lo: 1.0,
+                hi: 1.0,
+                blur: 0.1,
+            },
+            DelayModel {
+                lo: 0.7,
+                hi: 1.3,
+                blur: 0.08,
+            },
+        ] {
+            let (child, parent) = ((10.6, 11.4), (9.5, 10.1));
+            let steps = 400;
+            let mut sum = 0.0;
+            for i in 0..steps {
+                for j in 0..steps {
+                    let c = child.0 + (child.1 - child.0) * (f64::from(i) + 0.5) / f64::from(steps);
+                    let p =
+                        parent.0 + (parent.1 - parent.0) * (f64::from(j) + 0.5) / f64::from(steps);
+                    sum += model.density(c - p);
+                }
+            }
+            let numeric = sum / f64::from(steps * steps);
+            let closed = model.pair_density(child, parent);
+            assert!(
+                numeric > 0.1 && (closed - numeric).abs() < 1e-4 * numeric.max(1.0),
+                "{model:?}: {closed} against {numeric}"
+            );
+        }
     }
 
     #[test]
