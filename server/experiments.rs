@@ -87,10 +87,7 @@ fn rows(duration: f64) -> Vec<Row> {
         duration_s: duration,
         ..SimConfig::default()
     };
-    let delay = |d: f64| DelaySpec {
-        mean_s: d,
-        jitter_s: 0.3 * d,
-    };
+    let delay = |d: f64| DelaySpec::uniform(d, 0.3 * d);
     let mut rows: Vec<Row> = vec![
         Row {
             name: "star, 9 drones (5.1.1)",
@@ -194,10 +191,7 @@ fn rows(duration: f64) -> Vec<Row> {
         target: true,
         config: Box::new(move |s| SimConfig {
             topology: mixed(s, 9),
-            delay: DelaySpec {
-                mean_s: 1.0,
-                jitter_s: 0.6,
-            },
+            delay: DelaySpec::uniform(1.0, 0.6),
             ..base(s)
         }),
     });
@@ -306,10 +300,7 @@ fn rows(duration: f64) -> Vec<Row> {
         config: Box::new(move |s| SimConfig {
             topology: mixed(s, 12),
             drones: 12,
-            delay: DelaySpec {
-                mean_s: 0.3,
-                jitter_s: 0.09,
-            },
+            delay: DelaySpec::uniform(0.3, 0.09),
             noise_m: 0.05,
             occlusion: 0.3,
             initiator: InitiatorSpec::Random,
@@ -369,6 +360,43 @@ fn rows(duration: f64) -> Vec<Row> {
         config: Box::new(move |s| SimConfig {
             topology: mixed(s, 9),
             noise_m: 0.05,
+            ..base(s)
+        }),
+    });
+    // Delays spread as a normal law, not a uniform one: most hops near the mean, a few far
+    // from it, no hard range.
+    rows.push(Row {
+        name: "normal delays, sd 20 %, mixed",
+        paper: "-",
+        target: true,
+        config: Box::new(move |s| SimConfig {
+            topology: mixed(s, 9),
+            delay: DelaySpec::normal(1.0, 0.2),
+            ..base(s)
+        }),
+    });
+    rows.push(Row {
+        name: "normal delays, sd 20 %, led from drone 1, mixed",
+        paper: "-",
+        target: true,
+        config: Box::new(move |s| SimConfig {
+            topology: SHAPES[(s as usize) % SHAPES.len()].clone(),
+            delay: DelaySpec::normal(1.0, 0.2),
+            initiator: InitiatorSpec::Fixed("1".into()),
+            ..base(s)
+        }),
+    });
+    rows.push(Row {
+        name: "hard, normal delays: 12 drones, 0.3 s/hop sd 30 %, 5 cm, 30 % hidden, mixed",
+        paper: "-",
+        target: true,
+        config: Box::new(move |s| SimConfig {
+            topology: mixed(s, 12),
+            drones: 12,
+            delay: DelaySpec::normal(0.3, 0.09),
+            noise_m: 0.05,
+            occlusion: 0.3,
+            initiator: InitiatorSpec::Random,
             ..base(s)
         }),
     });

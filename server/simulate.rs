@@ -43,9 +43,14 @@ pub struct SimulateArgs {
     /// Mean per-hop delay of a manoeuvre message, seconds (the paper's experiment starts at 0.02).
     #[arg(long, default_value_t = 1.0)]
     pub delay: f64,
-    /// Half-width of the uniform per-hop delay jitter, seconds (0 for a fixed delay).
+    /// Spread of the per-hop delay, seconds (0 for a fixed delay): the half-width of the
+    /// uniform law, or the standard deviation of the normal one.
     #[arg(long, default_value_t = 0.3)]
     pub jitter: f64,
+    /// Law of the per-hop delay around its mean: uniform (every delay within ± jitter) or normal
+    /// (standard deviation jitter, never below 5 % of the mean).
+    #[arg(long, value_enum, default_value_t = DelayLawArg::Uniform)]
+    pub delay_law: DelayLawArg,
     /// Who starts each manoeuvre: auto (hub or root for star, star-arms and tree; random
     /// otherwise), random, central (the drone in the central slot), or a drone label.
     #[arg(long, default_value = "auto")]
@@ -181,6 +186,15 @@ pub enum Format {
     Png,
 }
 
+/// The law of the per-hop delay, as the command line names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DelayLawArg {
+    /// Uniform within ± jitter of the mean.
+    Uniform,
+    /// Normal, with jitter as its standard deviation.
+    Normal,
+}
+
 /// Reads a topology name; `edges:FILE` reads and parses the file.
 fn topology_spec(name: &str) -> anyhow::Result<TopologySpec> {
     Ok(match name {
@@ -266,9 +280,9 @@ impl SimulateArgs {
             interval_min_s: self.interval_min,
             interval_max_s: self.interval_max,
             settle_s: self.settle,
-            delay: DelaySpec {
-                mean_s: self.delay,
-                jitter_s: self.jitter,
+            delay: match self.delay_law {
+                DelayLawArg::Uniform => DelaySpec::uniform(self.delay, self.jitter),
+                DelayLawArg::Normal => DelaySpec::normal(self.delay, self.jitter),
             },
             initiator,
             mesh_range_m: self.range,
@@ -468,16 +482,15 @@ mod tests {
         ])
         .args;
         let cfg = args.config().unwrap();
+        let normal = Wrap::parse_from(["simulate", "--delay", "0.5", "--delay-law", "normal"])
+            .args
+            .config()
+            .unwrap();
+        assert_eq!(normal.delay, DelaySpec::normal(0.5, 0.3));
         assert_eq!(cfg.topology, TopologySpec::StarArms);
         assert_eq!(cfg.drones, 13);
         assert_eq!(cfg.initiator, InitiatorSpec::Fixed("7".into()));
-        assert_eq!(
-            cfg.delay,
-            DelaySpec {
-                mean_s: 0.02,
-                jitter_s: 0.0
-            }
-        );
+        assert_eq!(cfg.delay, DelaySpec::uniform(0.02, 0.0));
         assert_eq!(
             cfg.change,
             Some(TopologyChange {

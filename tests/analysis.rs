@@ -129,10 +129,7 @@ fn occluded_turns_do_not_create_false_cycles() {
 fn the_delay_is_learned_not_assumed() {
     for d in [0.3, 2.0] {
         let cfg = SimConfig {
-            delay: DelaySpec {
-                mean_s: d,
-                jitter_s: 0.3 * d,
-            },
+            delay: DelaySpec::uniform(d, 0.3 * d),
             duration_s: 300.0,
             ..flight(TopologySpec::Tree, 9, 7)
         };
@@ -150,10 +147,7 @@ fn the_delay_is_learned_not_assumed() {
 fn a_single_initiator_is_reported_as_a_limit_of_what_can_be_seen() {
     let cfg = SimConfig {
         initiator: InitiatorSpec::Central,
-        delay: DelaySpec {
-            mean_s: 1.0,
-            jitter_s: 0.0,
-        },
+        delay: DelaySpec::uniform(1.0, 0.0),
         ..flight(TopologySpec::Mesh, 9, 8)
     };
     let (r, _) = check(&cfg);
@@ -310,10 +304,7 @@ fn degenerate_input_gives_unknown_or_a_clear_error() {
     }
     // Everybody turning at once: no order, no graph to read.
     let cfg = SimConfig {
-        delay: DelaySpec {
-            mean_s: 0.001,
-            jitter_s: 0.0,
-        },
+        delay: DelaySpec::uniform(0.001, 0.0),
         ..flight(TopologySpec::Ring, 9, 31)
     };
     let (r, _) = check(&cfg);
@@ -646,10 +637,7 @@ fn with_few_manoeuvres_heading_correlation_adds_the_links() {
         duration_s: 18.0,
         interval_min_s: 10.0,
         interval_max_s: 10.0,
-        delay: DelaySpec {
-            mean_s: 1.0,
-            jitter_s: 0.2,
-        },
+        delay: DelaySpec::uniform(1.0, 0.2),
         ..flight(TopologySpec::Line, 6, 50)
     };
     let run = simulate(&cfg).unwrap();

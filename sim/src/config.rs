@@ -114,14 +114,51 @@ pub enum InitiatorSpec {
     Fixed(String),
 }
 
-/// The per-hop delay of a manoeuvre message: uniform in `[mean_s − jitter_s, mean_s + jitter_s]`,
-/// drawn afresh for every link and every manoeuvre.
+/// The per-hop delay of a manoeuvre message, drawn afresh for every link and every manoeuvre
+/// by its [`DelayLaw`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DelaySpec {
     /// Mean per-hop delay, seconds (> 0; the paper's delay experiment starts at 0.02 s).
     pub mean_s: f64,
-    /// Half-width of the uniform jitter, seconds (0 for a fixed delay; at most `mean_s`).
+    /// The spread, seconds (0 for a fixed delay; at most `mean_s`): the half-width of the
+    /// uniform law, or the standard deviation of the normal one.
     pub jitter_s: f64,
+    /// How the delays spread around the mean.
+    pub law: DelayLaw,
+}
+
+/// The law of the per-hop delay around its mean.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DelayLaw {
+    /// Uniform in `[mean_s − jitter_s, mean_s + jitter_s]`: every delay within a hard range.
+    #[default]
+    Uniform,
+    /// Normal with mean `mean_s` and standard deviation `jitter_s`, never below
+    /// [`MIN_NORMAL_DELAY_SHARE`] of the mean: most delays near the mean, a few far from it.
+    Normal,
+}
+
+/// The shortest normal delay, as a share of the mean (a message is never instantaneous).
+pub const MIN_NORMAL_DELAY_SHARE: f64 = 0.05;
+
+impl DelaySpec {
+    /// A delay of `mean_s` spread uniformly by `jitter_s` either way.
+    pub fn uniform(mean_s: f64, jitter_s: f64) -> Self {
+        DelaySpec {
+            mean_s,
+            jitter_s,
+            law: DelayLaw::Uniform,
+        }
+    }
+
+    /// A normal delay of mean `mean_s` and standard deviation `sd_s`.
+    pub fn normal(mean_s: f64, sd_s: f64) -> Self {
+        DelaySpec {
+            mean_s,
+            jitter_s: sd_s,
+            law: DelayLaw::Normal,
+        }
+    }
 }
 
 /// A change of communication graph during the flight (the paper's ring → mesh).
@@ -226,10 +263,7 @@ impl Default for SimConfig {
             interval_min_s: 8.0,
             interval_max_s: 16.0,
             settle_s: 3.0,
-            delay: DelaySpec {
-                mean_s: 1.0,
-                jitter_s: 0.3,
-            },
+            delay: DelaySpec::uniform(1.0, 0.3),
             initiator: InitiatorSpec::Auto,
             mesh_range_m: None,
             tree_branching: 2,

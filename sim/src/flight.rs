@@ -13,7 +13,9 @@ use swarmtopo_pipeline::topology::{Adjacency, Edge, classify_exact, cmp_labels};
 use swarmtopo_pipeline::truth::{Occlusion, Truth, TruthSegment, TruthTurn};
 use swarmtopo_pipeline::{Detections, Topology, Track, TrackInput, TrackPoint, Tracks};
 
-use crate::config::{InitiatorSpec, SimConfig, SimError, TopologySpec};
+use crate::config::{
+    DelayLaw, InitiatorSpec, MIN_NORMAL_DELAY_SHARE, SimConfig, SimError, TopologySpec,
+};
 use crate::formation::{flight_slots, formation_slots};
 use crate::graphs::{self, Links};
 use crate::rng::{Rand, Stream};
@@ -534,8 +536,14 @@ fn propagate(
             nb.iter()
                 .map(|_| {
                     let d = cfg.delay;
-                    rng.uniform(d.mean_s - d.jitter_s, d.mean_s + d.jitter_s)
-                        .max(1e-3)
+                    match d.law {
+                        DelayLaw::Uniform => {
+                            rng.uniform(d.mean_s - d.jitter_s, d.mean_s + d.jitter_s)
+                        }
+                        DelayLaw::Normal => (d.mean_s + d.jitter_s * rng.normal())
+                            .max(MIN_NORMAL_DELAY_SHARE * d.mean_s),
+                    }
+                    .max(1e-3)
                 })
                 .collect()
         })

@@ -16,7 +16,8 @@ pub mod render;
 pub mod rng;
 
 pub use config::{
-    DelaySpec, FormationSpec, InitiatorSpec, SimConfig, SimError, TopologyChange, TopologySpec,
+    DelayLaw, DelaySpec, FormationSpec, InitiatorSpec, MIN_NORMAL_DELAY_SHARE, SimConfig, SimError,
+    TopologyChange, TopologySpec,
 };
 pub use flight::{Hop, SimRun, simulate};
 pub use graphs::{EdgeListError, parse_edge_list};

@@ -7,7 +7,8 @@ use swarmtopo_pipeline::topology::{Adjacency, Edge, Topology, classify_exact};
 use swarmtopo_pipeline::tracks::{ParseLimits, detections_to_csv, parse_tracks, tracks_to_csv};
 use swarmtopo_pipeline::{TrackInput, Tracks};
 use swarmtopo_sim::{
-    DelaySpec, InitiatorSpec, SimConfig, SimError, SimRun, TopologyChange, TopologySpec, simulate,
+    DelayLaw, DelaySpec, InitiatorSpec, MIN_NORMAL_DELAY_SHARE, SimConfig, SimError, SimRun,
+    TopologyChange, TopologySpec, simulate,
 };
 
 /// A short flight, fast to simulate: 90 s at 10 Hz.
@@ -80,10 +81,11 @@ fn check_cascades(run: &SimRun, cfg: &SimConfig, edges_at: impl Fn(f64) -> Vec<E
                 "parent is a neighbour"
             );
             let d = cfg.delay;
-            assert!(
-                hop.delay_s >= (d.mean_s - d.jitter_s).max(1e-3) - 1e-9
-                    && hop.delay_s <= d.mean_s + d.jitter_s + 1e-9
-            );
+            let (lo, hi) = match d.law {
+                DelayLaw::Uniform => (d.mean_s - d.jitter_s, d.mean_s + d.jitter_s),
+                DelayLaw::Normal => (MIN_NORMAL_DELAY_SHARE * d.mean_s, f64::INFINITY),
+            };
+            assert!(hop.delay_s >= lo.max(1e-3) - 1e-9 && hop.delay_s <= hi + 1e-9);
             let earliest = run
                 .hops
                 .iter()
@@ -104,10 +106,7 @@ fn every_topology_at_several_sizes_is_consistent_with_its_truth() {
         for spec in &TopologySpec::GENERATED {
             let label = &spec.label().unwrap();
             let cfg = SimConfig {
-                delay: DelaySpec {
-                    mean_s: 0.5,
-                    jitter_s: 0.2,
-                },
+                delay: DelaySpec::uniform(0.5, 0.2),
                 ..short(spec.clone(), n, 3)
             };
             let run = simulate(&cfg).unwrap();
@@ -187,10 +186,7 @@ fn star_hubs_and_tree_roots_initiate_by_default_and_a_fixed_initiator_is_obeyed(
 fn a_fixed_delay_gives_exact_lags_down_to_the_papers_smallest() {
     for mean in [0.02, 0.5, 2.0] {
         let cfg = SimConfig {
-            delay: DelaySpec {
-                mean_s: mean,
-                jitter_s: 0.0,
-            },
+            delay: DelaySpec::uniform(mean, 0.0),
             ..short(TopologySpec::Line, 6, 2)
         };
         let run = simulate(&cfg).unwrap();
@@ -209,6 +205,31 @@ fn a_fixed_delay_gives_exact_lags_down_to_the_papers_smallest() {
             );
         }
     }
+}
+
+#[test]
+fn normal_delays_have_the_requested_mean_and_spread_and_a_floor() {
+    let cfg = SimConfig {
+        delay: DelaySpec::normal(1.0, 0.25),
+        duration_s: 300.0,
+        ..short(TopologySpec::Mesh, 9, 5)
+    };
+    let run = simulate(&cfg).unwrap();
+    check_cascades(&run, &cfg, |_| run.truth.edges.clone());
+    let d: Vec<f64> = run.hops.iter().map(|h| h.delay_s).collect();
+    assert!(d.len() > 300, "{} hops", d.len());
+    let mean = d.iter().sum::<f64>() / d.len() as f64;
+    let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / d.len() as f64).sqrt();
+    assert!((mean - 1.0).abs() < 0.04, "mean {mean}");
+    assert!((sd - 0.25).abs() < 0.03, "sd {sd}");
+    // Unlike a uniform law of the same spread (±0.43 s), some delays fall further out.
+    let far = d.iter().filter(|x| (**x - 1.0).abs() > 0.45).count();
+    assert!(
+        far > 0,
+        "no delay beyond 1.8 standard deviations of {}",
+        d.len()
+    );
+    assert!(d.iter().all(|x| *x >= MIN_NORMAL_DELAY_SHARE - 1e-12));
 }
 
 #[test]
@@ -495,10 +516,7 @@ fn settings_out_of_range_are_refused_by_name() {
     );
     bad(
         SimConfig {
-            delay: DelaySpec {
-                mean_s: 0.5,
-                jitter_s: 0.6,
-            },
+            delay: DelaySpec::uniform(0.5, 0.6),
             ..SimConfig::default()
         },
         "delay.jitter_s",
