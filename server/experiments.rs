@@ -6,6 +6,7 @@
 //! figures are its "percentage of pattern" per experiment (section 5.1); its turn precision and
 //! recall were 73-76 %.
 
+use std::collections::{HashMap, HashSet};
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::AtomicBool;
@@ -14,6 +15,8 @@ use clap::Args;
 
 use crate::simulate::{Format, files, write_files};
 use swarmtopo_pipeline::evaluate::evaluate;
+use swarmtopo_pipeline::topology::Edge;
+use swarmtopo_pipeline::truth::Truth;
 use swarmtopo_pipeline::{Params, Topology, TrackInput, analyze};
 use swarmtopo_sim::{
     DelaySpec, FormationSpec, InitiatorSpec, SimConfig, TopologyChange, TopologySpec, simulate,
@@ -403,6 +406,10 @@ fn rows(duration: f64) -> Vec<Row> {
     rows
 }
 
+/// The row of the runs, from the rows with a target, that are meshes no turn time can show.
+const SILENT_ROW: &str = "not identifiable: meshes of the rows above whose links beyond a \
+     spanning tree never carried a manoeuvre first (read as the tree they showed)";
+
 /// A run is listed (and kept) by `--keep-wrong` when its verdict score is below this: a wrong
 /// whole-flight verdict, or segments right for less than this share of a flight with a change.
 const KEPT_BELOW: f64 = 0.9;
@@ -424,6 +431,38 @@ struct Outcome {
     turn_r: f64,
     turn_acc: f64,
     share: f64,
+    /// False for a mesh whose links beyond a spanning tree never carried a manoeuvre first
+    /// (see [`silent_mesh`]): no method that reads turn times can tell it from a tree.
+    identifiable: bool,
+}
+
+/// Fewest first arrivals that make a link visible to the analysis (a link must carry
+/// `edge_min_support`, 1.5 by default, to be kept).
+const VISIBLE_CARRIES: usize = 2;
+
+/// Whether `truth` is a mesh (for the whole flight) whose links that carried at least
+/// [`VISIBLE_CARRIES`] manoeuvres first are no more than a spanning tree's. Its other links
+/// joined drones that always heard of a manoeuvre by another way first: they are consistent
+/// with every turn time but never shown by one, so the flight reads as the tree it showed.
+fn silent_mesh(truth: &Truth) -> bool {
+    if truth.topology != Topology::Mesh || !truth.segments.is_empty() {
+        return false;
+    }
+    let mut carried: HashMap<(String, String), usize> = HashMap::new();
+    for turn in &truth.turns {
+        if let Some(parent) = &turn.parent {
+            *carried
+                .entry(Edge::new(parent.clone(), turn.drone.clone()).undirected())
+                .or_default() += 1;
+        }
+    }
+    let drones: HashSet<&str> = truth
+        .edges
+        .iter()
+        .flat_map(|e| [e.0.as_str(), e.1.as_str()])
+        .collect();
+    let visible = carried.values().filter(|&&c| c >= VISIBLE_CARRIES).count();
+    visible < drones.len()
 }
 
 fn run_one(cfg: &SimConfig, params: &Params, keep: Option<&Path>) -> anyhow::Result<Outcome> {
@@ -452,6 +491,7 @@ fn run_one(cfg: &SimConfig, params: &Params, keep: Option<&Path>) -> anyhow::Res
         turn_r: ev.turns.recall,
         turn_acc: ev.turns.accuracy,
         share: report.pattern.share,
+        identifiable: !silent_mesh(&run.truth),
     })
 }
 
@@ -681,12 +721,11 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
     let mean = |v: &[Outcome], f: fn(&Outcome) -> f64| {
         v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
     };
-    let mut all: Vec<Outcome> = Vec::new();
-    for (row, outs) in rows.iter().zip(&results) {
+    let print_row = |name: &str, paper: &str, outs: &[Outcome]| {
         println!(
             "| {} | {} | {} | {:.0} % | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} % |",
-            row.name,
-            row.paper,
+            name,
+            paper,
             outs.len(),
             100.0 * mean(outs, |o| o.verdict),
             mean(outs, |o| o.precision),
@@ -696,9 +735,23 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
             mean(outs, |o| o.turn_acc),
             100.0 * mean(outs, |o| o.share),
         );
+    };
+    let mut all: Vec<Outcome> = Vec::new();
+    // The silent meshes of the rows with a target are shown on their own, not counted there.
+    let mut silent: Vec<Outcome> = Vec::new();
+    for (row, outs) in rows.iter().zip(&results) {
         if row.target {
-            all.extend(outs);
+            let (shown, hidden): (Vec<Outcome>, Vec<Outcome>) =
+                outs.iter().partition(|o| o.identifiable);
+            print_row(row.name, row.paper, &shown);
+            all.extend(shown);
+            silent.extend(hidden);
+        } else {
+            print_row(row.name, row.paper, outs);
         }
+    }
+    if !silent.is_empty() {
+        print_row(SILENT_ROW, "-", &silent);
     }
     let (v, f1, p, r) = (
         mean(&all, |o| o.verdict),
@@ -708,8 +761,9 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
     );
     println!();
     println!(
-        "over the rows with a target ({} runs): verdict {:.1} % (target 95 %), edge F1 {:.3} (0.90), turn P {:.3} / R {:.3} (0.90); {:.0} s on {} threads",
+        "over the rows with a target ({} runs; {} silent meshes apart): verdict {:.1} % (target 95 %), edge F1 {:.3} (0.90), turn P {:.3} / R {:.3} (0.90); {:.0} s on {} threads",
         all.len(),
+        silent.len(),
         100.0 * v,
         f1,
         p,
@@ -732,8 +786,13 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
             let truth = o
                 .truth
                 .map_or_else(|| "change".to_string(), |t| t.to_string());
+            let silent = if o.identifiable {
+                ""
+            } else {
+                " (not identifiable: a silent mesh)"
+            };
             println!(
-                "| {}-{seed} | {} | {truth} | {} | {:.2} | {:.2} | {:.2} |",
+                "| {}-{seed} | {}{silent} | {truth} | {} | {:.2} | {:.2} | {:.2} |",
                 r + 1,
                 rows[*r].name,
                 o.found,
@@ -812,4 +871,42 @@ fn calibration_table(runs: &[&Outcome]) -> String {
         ece / judged.len().max(1) as f64
     );
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn truth_of(topology: TopologySpec, initiator: InitiatorSpec) -> Truth {
+        let cfg = SimConfig {
+            topology,
+            initiator,
+            duration_s: 120.0,
+            rate_hz: 10.0,
+            seed: 3,
+            ..SimConfig::default()
+        };
+        simulate(&cfg).unwrap().truth
+    }
+
+    #[test]
+    fn a_mesh_led_from_a_drone_that_reaches_all_is_silent_and_others_are_not() {
+        // From the hub of the paper's formation every drone is one hop away: the links between
+        // the others never carry a manoeuvre first.
+        assert!(silent_mesh(&truth_of(
+            TopologySpec::Mesh,
+            InitiatorSpec::Central
+        )));
+        // Led by any drone in turn, a mesh's links beyond a spanning tree carry too.
+        assert!(!silent_mesh(&truth_of(
+            TopologySpec::Mesh,
+            InitiatorSpec::Random
+        )));
+        // Only meshes: a ring led from one drone never carries its closing link, but that link
+        // is inferred from the chain's shape.
+        assert!(!silent_mesh(&truth_of(
+            TopologySpec::Ring,
+            InitiatorSpec::Central
+        )));
+    }
 }
