@@ -11,8 +11,10 @@
 //!    pairwise lags among a star's followers, small and plentiful, these are one-hop delays.
 //! 2. For each later turn, weigh every earlier turner of the episode as its parent by
 //!    `delay density(lag) × spatial prior × link prior`, against a "parent unseen" option with
-//!    the density of a lag three spreads from the mean. The delay density is a normal law
-//!    (mean μ, spread σ ≥ `min_delay_sd_s`); for a turn made while hidden, the density is
+//!    the density of a lag three blurs past the window's end. The delay density is a uniform
+//!    law on a window `[lo, hi]` blurred by a normal law of spread `min_delay_sd_s` (the
+//!    turn times' own uncertainty; at least 15 % of the delay in the first round, and 10 % of a
+//!    given `delay_s`); for a turn made while hidden, the density is
 //!    averaged over the interval it must lie in, so an unseen turn still explains its
 //!    followers instead of pushing them onto someone else. The spatial prior
 //!    `1 / (1 + (d/L)²)`, with `d` the distance between the two drones when the parent turned
@@ -22,8 +24,12 @@
 //!    `parent_smoothing`): a star's follower hears from the hub in every episode but from any
 //!    one other follower only now and then, so the hub wins even where the lags alone are
 //!    ambiguous.
-//! 3. After two rounds, re-estimate μ and σ from the attributed lags (weighted median and
-//!    MAD, robust to the lags of wrong candidates), and repeat `em_iterations` times.
+//! 3. After every round but the last, re-fit the window to the confidently attributed lags
+//!    (posterior at least a half): for a uniform law the 8 % and 92 % quantiles sit 8 % of the
+//!    width inside its ends (`WINDOW_QUANTILE`), which leaves out the few lags that are no hop
+//!    at all. The lags of each drone from its usual parent, up to 1.5 times the window's end,
+//!    may widen its long end, so that a window too narrow can grow even though its own
+//!    attributions give the long hops to wrong parents. `em_iterations` rounds in all.
 //!
 //! A link's *usage* is the number of episodes in which it was the most likely carrier of a
 //! turn (either direction) divided by the number of episodes in which both of its drones
