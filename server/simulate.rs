@@ -482,15 +482,15 @@ mod tests {
         ])
         .args;
         let cfg = args.config().unwrap();
+        assert_eq!(cfg.topology, TopologySpec::StarArms);
+        assert_eq!(cfg.drones, 13);
+        assert_eq!(cfg.initiator, InitiatorSpec::Fixed("7".into()));
+        assert_eq!(cfg.delay, DelaySpec::uniform(0.02, 0.0));
         let normal = Wrap::parse_from(["simulate", "--delay", "0.5", "--delay-law", "normal"])
             .args
             .config()
             .unwrap();
         assert_eq!(normal.delay, DelaySpec::normal(0.5, 0.3));
-        assert_eq!(cfg.topology, TopologySpec::StarArms);
-        assert_eq!(cfg.drones, 13);
-        assert_eq!(cfg.initiator, InitiatorSpec::Fixed("7".into()));
-        assert_eq!(cfg.delay, DelaySpec::uniform(0.02, 0.0));
         assert_eq!(
             cfg.change,
             Some(TopologyChange {

@@ -246,10 +246,20 @@ impl Cascades {
         self
     }
 
+    /// The outliers' lags spread over `[0, span]`, seconds.
+    fn tail_span(&self) -> f64 {
+        TAIL_SPAN * self.model.hi.max(1e-3)
+    }
+
+    /// A survival of the learned law mixed with the outliers' (both for the same lags).
+    fn robust_survival(model: f64, tail: f64) -> f64 {
+        ((1.0 - OUTLIER_SHARE) * model + OUTLIER_SHARE * tail).max(MIN_SURVIVAL)
+    }
+
     /// The robust delay density: the learned law, with [`OUTLIER_SHARE`] of the lags anywhere
     /// in the tail span.
     fn density(&self, child: (f64, f64), parent: (f64, f64)) -> f64 {
-        let span = TAIL_SPAN * self.model.hi.max(1e-3);
+        let span = self.tail_span();
         let lag = 0.5 * (child.0 + child.1) - 0.5 * (parent.0 + parent.1);
         let tail = if (0.0..=span).contains(&lag) {
             1.0 / span
@@ -261,9 +271,8 @@ impl Cascades {
 
     /// The robust survival, to match [`Cascades::density`].
     fn survival(&self, lag: f64) -> f64 {
-        let span = TAIL_SPAN * self.model.hi.max(1e-3);
-        let tail = (1.0 - lag / span).clamp(0.0, 1.0);
-        ((1.0 - OUTLIER_SHARE) * self.model.survival(lag) + OUTLIER_SHARE * tail).max(MIN_SURVIVAL)
+        let tail = (1.0 - lag / self.tail_span()).clamp(0.0, 1.0);
+        Self::robust_survival(self.model.survival(lag), tail)
     }
 
     /// The robust survival averaged over lags in `[a, b]`, for a turn whose time is only known
@@ -272,7 +281,7 @@ impl Cascades {
         if b - a < 1e-6 {
             return self.survival(0.5 * (a + b));
         }
-        let span = TAIL_SPAN * self.model.hi.max(1e-3);
+        let span = self.tail_span();
         // ∫ of the tail's survival, clamp(1 − x/span, 0, 1).
         let tail_integral = |x: f64| {
             if x <= 0.0 {
@@ -284,8 +293,7 @@ impl Cascades {
             }
         };
         let tail = (tail_integral(b) - tail_integral(a)) / (b - a);
-        ((1.0 - OUTLIER_SHARE) * self.model.mean_survival(a, b) + OUTLIER_SHARE * tail)
-            .max(MIN_SURVIVAL)
+        Self::robust_survival(self.model.mean_survival(a, b), tail)
     }
 
     /// Episodes with a cascade.
@@ -339,14 +347,12 @@ impl Cascades {
                 return;
             }
             let f = self.density((me.lo, me.hi), (p.lo, p.hi));
-            let s = if !p.seen && self.missed_at_latest {
-                self.survival(me.mid() - p.hi)
-            } else if p.seen {
-                self.survival(me.mid() - p.mid())
-            } else {
+            let s = match (p.seen, self.missed_at_latest) {
+                (true, _) => self.survival(me.mid() - p.mid()),
+                (false, true) => self.survival(me.mid() - p.hi),
                 // A missed turn's time is no evidence: averaged over every lag its interval
                 // allows.
-                self.mean_survival(me.lo - p.hi, me.hi - p.lo)
+                (false, false) => self.mean_survival(me.lo - p.hi, me.hi - p.lo),
             };
             parts.push((f, s.ln()));
         };
