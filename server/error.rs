@@ -138,6 +138,13 @@ impl IntoResponse for ApiError {
                     HeaderValue::from_static("Bearer realm=\"swarmtopo\""),
                 );
             }
+            // Refused while the body was still arriving: the rest of it is not read, so the
+            // connection cannot carry another request, and the client must not reuse it.
+            ApiError::TooLarge(_)
+            | ApiError::InsufficientStorage(_)
+            | ApiError::RequestTimeout(_) => {
+                headers.insert(header::CONNECTION, HeaderValue::from_static("close"));
+            }
             _ => {}
         }
         response

@@ -572,6 +572,8 @@ async fn a_full_disk_is_507_and_nothing_is_kept() {
         .send()
         .await
         .unwrap();
+    // Refused mid-body: the connection is not reused, or the next upload would meet it closed.
+    assert_eq!(r.headers()["connection"], "close");
     let p = assert_problem(r, StatusCode::INSUFFICIENT_STORAGE, "disk is full").await;
     assert!(!p["detail"].as_str().unwrap().contains("tmp/"), "{p}");
     // The partial upload is gone: a recording that fits is stored, and the server is ready.

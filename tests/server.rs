@@ -487,6 +487,11 @@ async fn malformed_input_is_a_problem_and_stores_nothing() {
     .await;
     assert!(declared.starts_with("HTTP/1.1 413"), "{declared}");
     assert!(declared.contains("application/problem+json") && declared.contains("2000000"));
+    // The body is left unread: the connection is closed, and the client is told so.
+    assert!(
+        declared.to_ascii_lowercase().contains("connection: close"),
+        "{declared}"
+    );
     // Streamed without a length: the cap holds while reading.
     let chunks =
         futures_util::stream::iter((0..21).map(|_| Ok::<_, std::io::Error>(vec![b'1'; 100_000])));
