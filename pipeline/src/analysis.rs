@@ -12,7 +12,9 @@ use crate::cancel::{Cancel, Cancelled};
 use crate::cascade::{Cascades, ring_closure};
 use crate::classify::{Verdict, classify};
 use crate::episodes::{Episode, episodes_from_turns};
-use crate::graph::{CARRIED, CommGraph, GraphEdge, Positions, graph_from_episodes};
+use crate::graph::{
+    CARRIED, CommGraph, GraphEdge, Positions, graph_from_episodes, narrowed_hidden,
+};
 use crate::metrics::metrics_from_graph;
 use crate::params::Params;
 use crate::report::{GraphReport, InputSummary, Pattern, Report, SCHEMA, SegmentReport};
@@ -246,6 +248,8 @@ pub fn analyze(
     step(Stage::Graph)?;
     let positions = Positions::new(&smoothed);
     let stopped = |stage: Stage| move |_: Cancelled| AnalysisError::Cancelled(stage.name());
+    let episodes = with_hidden_settled(episodes, &drones, &positions, params, cancel)
+        .map_err(stopped(Stage::Graph))?;
     let (graph, verdict) =
         infer(&episodes, &drones, &positions, params, cancel).map_err(stopped(Stage::Graph))?;
     let (graph, verdict) =
@@ -454,6 +458,26 @@ fn why_unknown(
             None => "unknown: no topology fits".to_string(),
         }
     }
+}
+
+/// The episodes with every hidden turn's interval narrowed to what its links allow, from a
+/// first pass of the attribution ([`narrowed_hidden`]); unchanged when no turn was hidden.
+fn with_hidden_settled(
+    episodes: Vec<Episode>,
+    drones: &[String],
+    positions: &Positions<'_>,
+    params: &Params,
+    cancel: Cancel<'_>,
+) -> Result<Vec<Episode>, Cancelled> {
+    if !episodes
+        .iter()
+        .flat_map(|e| &e.turns)
+        .any(|t| t.hidden_between.is_some())
+    {
+        return Ok(episodes);
+    }
+    let first = graph_from_episodes(&episodes, drones, positions, params, cancel)?;
+    Ok(narrowed_hidden(&episodes, &first).unwrap_or(episodes))
 }
 
 /// Infers the graph of some episodes and classifies it over the drones that took part.

@@ -38,6 +38,14 @@
 //! drone that more often turned first. With one initiator and no timing jitter a mesh only ever
 //! shows one spanning tree: links that never carry a manoeuvre cannot be seen, and the report's
 //! confidence says so.
+//!
+//! A turn made out of sight enters as the interval it must lie in, often several hops long.
+//! Where there are such turns, the analysis runs the attribution twice: after the first pass,
+//! [`narrowed_hidden`] narrows each hidden turn's interval to the time its followers and its
+//! own parents agree on, and the second pass (whose result is kept) weighs its followers
+//! against that. Without it, a hub hidden through its turn in many manoeuvres hands its
+//! followers to a seen sibling that turned a moment before them, and the delay window, fitted
+//! to those sibling lags, shrinks towards zero.
 
 use std::collections::HashMap;
 
@@ -239,6 +247,8 @@ pub struct CommGraph {
     /// When the links form a path that may close into a ring: the ring's probability against
     /// the line.
     pub ring_closure: Option<f64>,
+    /// Per episode, per turn: each candidate parent (index in the episode) and its posterior.
+    pub(crate) posteriors: Vec<Vec<Vec<(usize, f64)>>>,
 }
 
 /// The delay window is fitted to this quantile of the attributed lags at each end: near the
@@ -555,6 +565,7 @@ pub fn graph_from_episodes(
         model,
         notes: Vec::new(),
         ring_closure: None,
+        posteriors,
     })
 }
 
@@ -815,6 +826,119 @@ fn fit_window(lags: &mut [(f64, f64)], usual: &mut [(f64, f64)], blur: f64) -> O
         hi: high + q * width,
         blur,
     })
+}
+
+/// Grid points over a hidden turn's interval at which its time is weighed.
+const HIDDEN_GRID: usize = 33;
+
+/// The episodes with each hidden turn's interval narrowed to what its links allow.
+///
+/// A turn made out of sight is known only to lie in an interval, often several hops long, and
+/// weighing every follower against that whole interval on its own lets the turn take a
+/// different time for each follower: the interval's average density is low, and a seen sibling
+/// that turned a moment earlier fits better. The turn took one time, and its followers and its
+/// own parents say, together, when. Given a pass of the attribution (each turn's candidate
+/// parents with their posteriors under the learned parent weights), the likelihood of the
+/// hidden turn's time `t` is
+///
+/// ```text
+/// Π_children (p_c · f(t_c − t) / f̄_c + 1 − p_c) · (Σ_parents p_q · f(t − t_q) / f̄_q + p_0)
+/// ```
+///
+/// with `p_c` the posterior that child `c` heard from it, `f̄` the density that pass used (the
+/// average over the interval) and `p_0` the posterior that its own parent went unseen: each
+/// factor is one turn's likelihood as a function of `t`, its other candidates held as they
+/// were, so a follower that probably heard from someone else hardly pulls. The time is weighed
+/// on a grid over the interval, and the interval becomes the uniform one with the same mean and
+/// spread, inside the old one. The turns are put in time order again. `None` when no interval
+/// narrowed.
+pub(crate) fn narrowed_hidden(episodes: &[Episode], graph: &CommGraph) -> Option<Vec<Episode>> {
+    let model = &graph.model;
+    let mut changed = false;
+    let mut out = episodes.to_vec();
+    for (e, ep) in episodes.iter().enumerate() {
+        let Some(post) = graph.posteriors.get(e) else {
+            continue;
+        };
+        for (j, turn) in ep.turns.iter().enumerate() {
+            let Some([a, b]) = turn.hidden_between else {
+                continue;
+            };
+            if b - a < 1e-6 {
+                continue;
+            }
+            let own = (a, b);
+            // Each follower that may have heard from it: (its interval, the posterior, the
+            // density the attribution used).
+            let children: Vec<((f64, f64), f64, f64)> = post
+                .iter()
+                .enumerate()
+                .filter_map(|(k, cs)| {
+                    let p = cs.iter().find(|c| c.0 == j)?.1;
+                    let c = &ep.turns[k];
+                    let span = (c.t_min(), c.t_max());
+                    let d = model.pair_density(span, own);
+                    (p > 1e-3 && d > 1e-12).then_some((span, p, d))
+                })
+                .collect();
+            let parents: Vec<((f64, f64), f64, f64)> = post
+                .get(j)
+                .into_iter()
+                .flatten()
+                .filter_map(|&(i, p)| {
+                    let q = &ep.turns[i];
+                    let span = (q.t_min(), q.t_max());
+                    let d = model.pair_density(own, span);
+                    (d > 1e-12).then_some((span, p, d))
+                })
+                .collect();
+            if children.is_empty() && parents.is_empty() {
+                continue;
+            }
+            let unexplained = 1.0 - parents.iter().map(|x| x.1).sum::<f64>();
+            let step = (b - a) / (HIDDEN_GRID - 1) as f64;
+            let grid: Vec<(f64, f64)> = (0..HIDDEN_GRID)
+                .map(|g| {
+                    let t = a + step * g as f64;
+                    let heard: f64 = children
+                        .iter()
+                        .map(|&(c, p, d)| (p * model.pair_density(c, (t, t)) / d + 1.0 - p).ln())
+                        .sum();
+                    let from = parents
+                        .iter()
+                        .map(|&(q, p, d)| p * model.pair_density((t, t), q) / d)
+                        .sum::<f64>()
+                        + unexplained.max(0.0);
+                    let fwd = if parents.is_empty() {
+                        0.0
+                    } else {
+                        from.max(1e-300).ln()
+                    };
+                    (t, heard + fwd)
+                })
+                .collect();
+            let top = grid.iter().map(|g| g.1).fold(f64::NEG_INFINITY, f64::max);
+            let w: Vec<f64> = grid.iter().map(|g| (g.1 - top).exp()).collect();
+            let total: f64 = w.iter().sum();
+            let mean = grid.iter().zip(&w).map(|(g, w)| g.0 * w).sum::<f64>() / total;
+            let var = grid
+                .iter()
+                .zip(&w)
+                .map(|(g, w)| w * (g.0 - mean).powi(2))
+                .sum::<f64>()
+                / total;
+            let half = (3.0 * var).sqrt().max(0.5 * step);
+            let (lo, hi) = ((mean - half).max(a), (mean + half).min(b));
+            if hi - lo < b - a - 1e-9 {
+                let t = &mut out[e].turns[j];
+                t.hidden_between = Some([lo, hi]);
+                t.t = 0.5 * (lo + hi);
+                changed = true;
+            }
+        }
+        out[e].turns.sort_by(|x, y| x.t.total_cmp(&y.t));
+    }
+    changed.then_some(out)
 }
 
 /// Median over turns of the distance from the turning drone to its nearest other drone.
@@ -1150,5 +1274,87 @@ mod tests {
             "{:?}",
             g.edges
         );
+    }
+
+    /// A star whose hub turned out of sight in every other manoeuvre, its turn known only to
+    /// within ±0.8 s (more than a hop): `(episodes, the hub's true turn times)`.
+    fn star_with_a_hidden_hub() -> (Vec<Episode>, Vec<f64>) {
+        let leaves = ["a", "b", "c", "d", "e", "f"];
+        let mut episodes = Vec::new();
+        let mut truth = Vec::new();
+        for m in 0..16 {
+            let t0 = 20.0 * f64::from(m);
+            let mut turns: Vec<TurnEvent> = leaves
+                .iter()
+                .enumerate()
+                .map(|(i, l)| {
+                    // Delays spread over [0.7, 1.3] s, differently in each manoeuvre.
+                    let u = ((m * 7 + i as u32 * 3) % 11) as f64 / 10.0;
+                    turn(l, t0 + 0.7 + 0.6 * u)
+                })
+                .collect();
+            let mut hub = turn("h", t0);
+            if m % 2 == 1 {
+                hub.hidden_between = Some([t0 - 0.8, t0 + 0.8]);
+            }
+            turns.push(hub);
+            turns.sort_by(|x, y| x.t.total_cmp(&y.t));
+            episodes.push(Episode { turns });
+            truth.push(t0);
+        }
+        (episodes, truth)
+    }
+
+    #[test]
+    fn a_hidden_turn_takes_the_time_its_followers_agree_on() {
+        let (episodes, truth) = star_with_a_hidden_hub();
+        let all = ["h", "a", "b", "c", "d", "e", "f"];
+        let first = infer(&episodes, &all);
+        let narrowed = narrowed_hidden(&episodes, &first).expect("the hidden turns narrow");
+        for (ep, t0) in narrowed.iter().zip(&truth) {
+            let hub = ep
+                .turns
+                .iter()
+                .find(|t| t.drone == "h")
+                .expect("the hub turned");
+            let Some([lo, hi]) = hub.hidden_between else {
+                assert_eq!(hub.t, *t0, "a seen turn keeps its time");
+                continue;
+            };
+            // Its six followers, 0.7–1.3 s after it, put it within a few tenths of a second.
+            assert!(
+                hi - lo <= 0.6,
+                "[{lo}, {hi}] is hardly narrower than ±0.8 s"
+            );
+            assert!(
+                lo - 0.1 <= *t0 && *t0 <= hi + 0.1,
+                "[{lo}, {hi}] misses {t0}"
+            );
+            assert!((hub.t - 0.5 * (lo + hi)).abs() < 1e-12);
+            assert!(
+                ep.turns.windows(2).all(|w| w[0].t <= w[1].t),
+                "turns stay in time order"
+            );
+        }
+        // With the hub's time settled, every follower hears from it and from nobody else.
+        let g = infer(&narrowed, &all);
+        let star: Vec<(String, String)> = all[1..]
+            .iter()
+            .map(|l| (l.to_string(), "h".to_string()))
+            .collect();
+        assert_eq!(undirected(&g), star, "{:?}", g.edges);
+        // Nothing hidden, nothing to narrow.
+        let seen: Vec<Episode> = episodes
+            .iter()
+            .map(|e| Episode {
+                turns: e
+                    .turns
+                    .iter()
+                    .filter(|t| t.hidden_between.is_none())
+                    .cloned()
+                    .collect(),
+            })
+            .collect();
+        assert!(narrowed_hidden(&seen, &infer(&seen, &all)).is_none());
     }
 }
