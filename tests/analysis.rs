@@ -159,6 +159,16 @@ fn a_single_initiator_is_reported_as_a_limit_of_what_can_be_seen() {
             r.verdict
         );
     }
+    // A star led from its hub: any two followers could share a link that never carries, so
+    // the star is doubted and the report says why.
+    let (r, _) = check(&flight(TopologySpec::Star, 9, 5));
+    assert_eq!(r.verdict.topology, Topology::Star, "{:?}", r.verdict);
+    assert!(
+        r.notes.iter().any(|n| n.contains("cannot be seen")),
+        "{:?}",
+        r.notes
+    );
+    assert!(r.verdict.confidence <= 0.8 + 1e-9, "{:?}", r.verdict);
 }
 
 #[test]
@@ -367,6 +377,11 @@ fn a_ring_led_from_one_drone_closes_and_a_line_led_from_its_end_does_not() {
     let (r, _) = check(&cfg);
     assert_eq!(r.verdict.topology, Topology::Line, "{:?}", r.verdict);
     assert!(r.graph.edges.iter().all(|e| e.basis == "carried"));
+    // Every drone is a hop further from the leader than the one before: a link between any two
+    // would have carried manoeuvres first, so none can be hiding and the line is not doubted.
+    let hiding = |r: &Report| r.notes.iter().any(|n| n.contains("cannot be seen"));
+    assert!(!hiding(&r), "{:?}", r.notes);
+    assert!(r.verdict.confidence > 0.9, "{:?}", r.verdict);
 }
 
 #[test]

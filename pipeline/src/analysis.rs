@@ -386,6 +386,47 @@ fn single_initiator(episodes: &[Episode]) -> Option<String> {
         .then(|| who.to_string())
 }
 
+/// The drone that started every manoeuvre, when a mesh could pass for the graph found: when,
+/// by hops from that drone along the links, some level holds two drones without a link between
+/// them. Flooding from one drone, a link between two drones as many hops from it turns both at
+/// about the same time and never carries a manoeuvre first, so it cannot be seen; a link
+/// between levels one apart carries about half of them (it races the other parent), and one
+/// across two levels or more would always be first. So where every level holds one drone (a
+/// chain led from its end) no link can be hiding, and the verdict is not discounted.
+fn leader_hiding_links(episodes: &[Episode], graph: &CommGraph) -> Option<String> {
+    let who = single_initiator(episodes)?;
+    let index: HashMap<&str, usize> = graph
+        .nodes
+        .iter()
+        .enumerate()
+        .map(|(i, d)| (d.as_str(), i))
+        .collect();
+    let n = graph.nodes.len();
+    let mut adjacent = vec![Vec::new(); n];
+    for e in &graph.edges {
+        if let (Some(&a), Some(&b)) = (index.get(e.source.as_str()), index.get(e.target.as_str())) {
+            adjacent[a].push(b);
+            adjacent[b].push(a);
+        }
+    }
+    let start = *index.get(who.as_str())?;
+    let mut level = vec![usize::MAX; n];
+    level[start] = 0;
+    let mut queue = std::collections::VecDeque::from([start]);
+    while let Some(u) = queue.pop_front() {
+        for &v in &adjacent[u] {
+            if level[v] == usize::MAX {
+                level[v] = level[u] + 1;
+                queue.push_back(v);
+            }
+        }
+    }
+    // A drone the links do not reach could be linked anywhere.
+    let hiding = level.contains(&usize::MAX)
+        || (0..n).any(|a| (a + 1..n).any(|b| level[a] == level[b] && !adjacent[a].contains(&b)));
+    hiding.then_some(who)
+}
+
 /// Plain-language caveats about what this flight can and cannot show.
 fn notes_on(
     episodes: &[Episode],
@@ -407,7 +448,7 @@ fn notes_on(
             "only {useful} manoeuvres with more than one drone turning: too few to be sure of the graph"
         ));
     }
-    if let Some(who) = single_initiator(episodes) {
+    if let Some(who) = leader_hiding_links(episodes, graph) {
         notes.push(format!(
             "every manoeuvre started at drone {who}: links that never carried a manoeuvre first cannot be seen, so a mesh may look like a tree (confidence of star, tree and line lowered)"
         ));
@@ -735,7 +776,7 @@ fn verdict_of(graph: &CommGraph, episodes: &[Episode], params: &Params) -> Verdi
             params.tau,
         );
     }
-    if single_initiator(episodes).is_some() {
+    if leader_hiding_links(episodes, graph).is_some() {
         // Every manoeuvre took the same paths: a link that was never first cannot be seen,
         // so a tree-like graph may be a mesh in disguise.
         verdict.discount(
