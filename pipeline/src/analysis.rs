@@ -395,12 +395,7 @@ fn single_initiator(episodes: &[Episode]) -> Option<String> {
 /// chain led from its end) no link can be hiding, and the verdict is not discounted.
 fn leader_hiding_links(episodes: &[Episode], graph: &CommGraph) -> Option<String> {
     let who = single_initiator(episodes)?;
-    let index: HashMap<&str, usize> = graph
-        .nodes
-        .iter()
-        .enumerate()
-        .map(|(i, d)| (d.as_str(), i))
-        .collect();
+    let index = graph.node_index();
     let n = graph.nodes.len();
     let mut adjacent = vec![Vec::new(); n];
     for e in &graph.edges {
@@ -557,12 +552,7 @@ fn weigh_links(
     if cascades.len() == 0 {
         return Ok(());
     }
-    let index: HashMap<&str, usize> = graph
-        .nodes
-        .iter()
-        .enumerate()
-        .map(|(i, d)| (d.as_str(), i))
-        .collect();
+    let index = graph.node_index();
     let start: Vec<(usize, usize)> = graph
         .edges
         .iter()

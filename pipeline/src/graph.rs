@@ -251,6 +251,17 @@ pub struct CommGraph {
     pub(crate) posteriors: Vec<Vec<Vec<(usize, f64)>>>,
 }
 
+impl CommGraph {
+    /// Each drone's index in [`CommGraph::nodes`].
+    pub(crate) fn node_index(&self) -> HashMap<&str, usize> {
+        self.nodes
+            .iter()
+            .enumerate()
+            .map(|(i, d)| (d.as_str(), i))
+            .collect()
+    }
+}
+
 /// The delay window is fitted to this quantile of the attributed lags at each end: near the
 /// extremes, because a window too narrow pushes the longest true hops onto wrong parents, but
 /// past the few lags that are no hop at all (in a manoeuvre whose leader's turn was missed,
