@@ -913,7 +913,11 @@ pub(crate) fn narrowed_hidden(episodes: &[Episode], graph: &CommGraph) -> Option
                     let t = a + step * g as f64;
                     let heard: f64 = children
                         .iter()
-                        .map(|&(c, p, d)| (p * model.pair_density(c, (t, t)) / d + 1.0 - p).ln())
+                        .map(|&(c, p, d)| {
+                            (p * model.pair_density(c, (t, t)) / d + 1.0 - p)
+                                .max(1e-300)
+                                .ln()
+                        })
                         .sum();
                     let from = parents
                         .iter()
@@ -929,6 +933,9 @@ pub(crate) fn narrowed_hidden(episodes: &[Episode], graph: &CommGraph) -> Option
                 })
                 .collect();
             let top = grid.iter().map(|g| g.1).fold(f64::NEG_INFINITY, f64::max);
+            if !top.is_finite() {
+                continue;
+            }
             let w: Vec<f64> = grid.iter().map(|g| (g.1 - top).exp()).collect();
             let total: f64 = w.iter().sum();
             let mean = grid.iter().zip(&w).map(|(g, w)| g.0 * w).sum::<f64>() / total;
@@ -940,7 +947,7 @@ pub(crate) fn narrowed_hidden(episodes: &[Episode], graph: &CommGraph) -> Option
                 / total;
             let half = (3.0 * var).sqrt().max(0.5 * step);
             let (lo, hi) = ((mean - half).max(a), (mean + half).min(b));
-            if hi - lo < b - a - 1e-9 {
+            if lo.is_finite() && hi.is_finite() && hi - lo < b - a - 1e-9 {
                 let t = &mut out[e].turns[j];
                 t.hidden_between = Some([lo, hi]);
                 t.t = 0.5 * (lo + hi);
