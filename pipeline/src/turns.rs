@@ -167,7 +167,7 @@ fn turns_in_segment(
         if (k == w && seg_starts_after_gap) || (k + w + 1 == p.len() && seg_ends_before_gap) {
             continue;
         }
-        let t = peak_centroid(&angles, k, peak, seg);
+        let t = peak_centroid(&angles, k, w, peak, seg);
         out.push(TurnEvent {
             drone: id.to_string(),
             t,
@@ -181,18 +181,20 @@ fn turns_in_segment(
 }
 
 /// The time of the turn whose angle peaks at sample `k`: the centroid of the angle above half
-/// its peak, over the samples around `k` where it stays there. The highest sample alone moves
-/// with every centimetre of noise (a turn's angle profile is a broad hump, as wide as the two
-/// heading windows); the centroid weighs every sample of the hump.
-fn peak_centroid(angles: &[Option<f64>], k: usize, peak: f64, seg: &Segment) -> f64 {
+/// its peak, over the samples around `k` where it stays there, at most `w` samples (one heading
+/// window) either side. The highest sample alone moves with every centimetre of noise (a turn's
+/// angle profile is a broad hump, as wide as the two heading windows); the centroid weighs
+/// every sample of the hump. One turn's hump ends a window from it, so another turn close by
+/// cannot pull the time further than that.
+fn peak_centroid(angles: &[Option<f64>], k: usize, w: usize, peak: f64, seg: &Segment) -> f64 {
     let half = 0.5 * peak;
     let above = |j: usize| angles[j].is_some_and(|a| a > half);
     let mut lo = k;
-    while lo > 0 && above(lo - 1) {
+    while lo > 0 && lo + w > k && above(lo - 1) {
         lo -= 1;
     }
     let mut hi = k;
-    while hi + 1 < angles.len() && above(hi + 1) {
+    while hi + 1 < angles.len() && hi < k + w && above(hi + 1) {
         hi += 1;
     }
     let (mut weight, mut moment) = (0.0, 0.0);
