@@ -15,7 +15,7 @@ use crate::episodes::{Episode, episodes_from_turns};
 use crate::graph::{
     CARRIED, CommGraph, GraphEdge, Positions, graph_from_episodes, narrowed_hidden,
 };
-use crate::metrics::metrics_from_graph;
+use crate::metrics::{Undirected, metrics_from_graph};
 use crate::params::Params;
 use crate::report::{GraphReport, InputSummary, Pattern, Report, SCHEMA, SegmentReport};
 use crate::resample::{Resampled, resample};
@@ -395,30 +395,17 @@ fn single_initiator(episodes: &[Episode]) -> Option<String> {
 /// chain led from its end) no link can be hiding, and the verdict is not discounted.
 fn leader_hiding_links(episodes: &[Episode], graph: &CommGraph) -> Option<String> {
     let who = single_initiator(episodes)?;
-    let index = graph.node_index();
-    let n = graph.nodes.len();
-    let mut adjacent = vec![Vec::new(); n];
-    for e in &graph.edges {
-        if let (Some(&a), Some(&b)) = (index.get(e.source.as_str()), index.get(e.target.as_str())) {
-            adjacent[a].push(b);
-            adjacent[b].push(a);
-        }
-    }
-    let start = *index.get(who.as_str())?;
-    let mut level = vec![usize::MAX; n];
-    level[start] = 0;
-    let mut queue = std::collections::VecDeque::from([start]);
-    while let Some(u) = queue.pop_front() {
-        for &v in &adjacent[u] {
-            if level[v] == usize::MAX {
-                level[v] = level[u] + 1;
-                queue.push_back(v);
-            }
-        }
-    }
+    let links: Vec<(String, String)> = graph
+        .edges
+        .iter()
+        .map(|e| (e.source.clone(), e.target.clone()))
+        .collect();
+    let g = Undirected::new(&graph.nodes, &links);
+    let hops = g.hops_from(g.index_of(&who)?);
     // A drone the links do not reach could be linked anywhere.
-    let hiding = level.contains(&usize::MAX)
-        || (0..n).any(|a| (a + 1..n).any(|b| level[a] == level[b] && !adjacent[a].contains(&b)));
+    let n = hops.len();
+    let hiding = hops.contains(&None)
+        || (0..n).any(|a| (a + 1..n).any(|b| hops[a] == hops[b] && !g.linked(a, b)));
     hiding.then_some(who)
 }
 
@@ -552,7 +539,12 @@ fn weigh_links(
     if cascades.len() == 0 {
         return Ok(());
     }
-    let index = graph.node_index();
+    let index: HashMap<&str, usize> = graph
+        .nodes
+        .iter()
+        .enumerate()
+        .map(|(i, d)| (d.as_str(), i))
+        .collect();
     let start: Vec<(usize, usize)> = graph
         .edges
         .iter()

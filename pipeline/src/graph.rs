@@ -251,17 +251,6 @@ pub struct CommGraph {
     pub(crate) posteriors: Vec<Vec<Vec<(usize, f64)>>>,
 }
 
-impl CommGraph {
-    /// Each drone's index in [`CommGraph::nodes`].
-    pub(crate) fn node_index(&self) -> HashMap<&str, usize> {
-        self.nodes
-            .iter()
-            .enumerate()
-            .map(|(i, d)| (d.as_str(), i))
-            .collect()
-    }
-}
-
 /// The delay window is fitted to this quantile of the attributed lags at each end: near the
 /// extremes, because a window too narrow pushes the longest true hops onto wrong parents, but
 /// past the few lags that are no hop at all (in a manoeuvre whose leader's turn was missed,
@@ -871,6 +860,14 @@ pub(crate) fn narrowed_hidden(episodes: &[Episode], graph: &CommGraph) -> Option
         let Some(post) = graph.posteriors.get(e) else {
             continue;
         };
+        // Per turn: the later turns that may have heard from it, with the posterior.
+        let mut heard_by: Vec<Vec<(usize, f64)>> = vec![Vec::new(); ep.turns.len()];
+        for (k, cs) in post.iter().enumerate() {
+            for &(j, p) in cs {
+                heard_by[j].push((k, p));
+            }
+        }
+        let mut moved = false;
         for (j, turn) in ep.turns.iter().enumerate() {
             let Some([a, b]) = turn.hidden_between else {
                 continue;
@@ -881,11 +878,9 @@ pub(crate) fn narrowed_hidden(episodes: &[Episode], graph: &CommGraph) -> Option
             let own = (a, b);
             // Each follower that may have heard from it: (its interval, the posterior, the
             // density the attribution used).
-            let children: Vec<((f64, f64), f64, f64)> = post
+            let children: Vec<((f64, f64), f64, f64)> = heard_by[j]
                 .iter()
-                .enumerate()
-                .filter_map(|(k, cs)| {
-                    let p = cs.iter().find(|c| c.0 == j)?.1;
+                .filter_map(|&(k, p)| {
                     let c = &ep.turns[k];
                     let span = (c.t_min(), c.t_max());
                     let d = model.pair_density(span, own);
@@ -951,10 +946,13 @@ pub(crate) fn narrowed_hidden(episodes: &[Episode], graph: &CommGraph) -> Option
                 let t = &mut out[e].turns[j];
                 t.hidden_between = Some([lo, hi]);
                 t.t = 0.5 * (lo + hi);
-                changed = true;
+                moved = true;
             }
         }
-        out[e].turns.sort_by(|x, y| x.t.total_cmp(&y.t));
+        if moved {
+            out[e].turns.sort_by(|x, y| x.t.total_cmp(&y.t));
+            changed = true;
+        }
     }
     changed.then_some(out)
 }

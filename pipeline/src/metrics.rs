@@ -25,13 +25,15 @@ pub struct GraphMetrics {
     pub most_critical: Option<(String, usize)>,
 }
 
-struct Undirected {
+/// An undirected graph over drone names (in label order) with its adjacency lists.
+pub(crate) struct Undirected {
     names: Vec<String>,
     adj: Vec<Vec<usize>>,
 }
 
 impl Undirected {
-    fn new(nodes: &[String], edges: &[(String, String)]) -> Self {
+    /// The graph over `nodes` and the drones `edges` name, each link once.
+    pub(crate) fn new(nodes: &[String], edges: &[(String, String)]) -> Self {
         let mut names = nodes.to_vec();
         for (a, b) in edges {
             for x in [a, b] {
@@ -51,6 +53,33 @@ impl Undirected {
             }
         }
         Undirected { names, adj }
+    }
+
+    /// The index of a drone.
+    pub(crate) fn index_of(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
+    }
+
+    /// Hops from `start` to every drone along the links, `None` for one it cannot reach.
+    pub(crate) fn hops_from(&self, start: usize) -> Vec<Option<usize>> {
+        let mut hops = vec![None; self.adj.len()];
+        hops[start] = Some(0);
+        let mut queue = VecDeque::from([start]);
+        while let Some(u) = queue.pop_front() {
+            let next = hops[u].map(|h| h + 1);
+            for &v in &self.adj[u] {
+                if hops[v].is_none() {
+                    hops[v] = next;
+                    queue.push_back(v);
+                }
+            }
+        }
+        hops
+    }
+
+    /// Whether two drones are linked.
+    pub(crate) fn linked(&self, a: usize, b: usize) -> bool {
+        self.adj[a].contains(&b)
     }
 
     /// Size of the largest connected part when `removed` is taken out.

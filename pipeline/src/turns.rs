@@ -199,9 +199,9 @@ fn peak_centroid(angles: &[Option<f64>], k: usize, w: usize, peak: f64, seg: &Se
     }
     let (mut weight, mut moment) = (0.0, 0.0);
     for (j, a) in angles.iter().enumerate().take(hi + 1).skip(lo) {
-        let w = a.map_or(0.0, |a| (a - half).max(0.0));
-        weight += w;
-        moment += w * seg.time(j);
+        let above_half = a.map_or(0.0, |a| (a - half).max(0.0));
+        weight += above_half;
+        moment += above_half * seg.time(j);
     }
     if weight > 0.0 {
         moment / weight
