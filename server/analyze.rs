@@ -10,7 +10,7 @@ use swarmtopo_pipeline::analysis::AnalysisError;
 use swarmtopo_pipeline::clip::{Clip, ClipError, ClipLimits, clip_from_archive};
 use swarmtopo_pipeline::evaluate::{evaluate, identity_map, score_tracking};
 use swarmtopo_pipeline::smooth::{Boundary, Ccma, Kernel, ccma};
-use swarmtopo_pipeline::track::tracks_from_input;
+use swarmtopo_pipeline::track::{TrackerStats, track_detections};
 use swarmtopo_pipeline::tracks::{ParseLimits, TrackParseError, parse_tracks, tracks_to_csv};
 use swarmtopo_pipeline::vision::DetectorKind;
 use swarmtopo_pipeline::{Params, Report, TrackInput, Tracks, Truth, analyze};
@@ -28,6 +28,11 @@ pub struct AnalyzeArgs {
     /// Ground truth (truth.json): adds an evaluation to the report.
     #[arg(long)]
     pub truth: Option<PathBuf>,
+    /// True positions of the drones (CSV t,id,x,y,z, as `simulate --unlabeled` writes): the
+    /// tracking is scored against them and the tracker's drones are renamed to the true ones
+    /// before the links are scored. Default with --truth: truth_tracks.csv beside it, if there.
+    #[arg(long, value_name = "CSV")]
+    pub truth_tracks: Option<PathBuf>,
     /// Write the tracks the analysis used (after tracking) as CSV t,id,x,y,z.
     #[arg(long)]
     pub tracks_out: Option<PathBuf>,
@@ -87,21 +92,45 @@ pub fn is_archive(bytes: &[u8]) -> bool {
 ///
 /// # Errors
 /// A malformed file (with the line and field) or clip (with the entry).
-pub fn tracks_from_bytes(bytes: &[u8], params: &Params) -> Result<(Tracks, bool), InputError> {
+pub fn tracks_from_bytes(
+    bytes: &[u8],
+    params: &Params,
+) -> Result<(Tracks, Option<TrackerStats>), InputError> {
     if is_archive(bytes) {
         let clip = clip_within(bytes, params)?;
-        let (tracks, _) = crate::vision::tracks_from_clip(
+        let (tracks, stats) = crate::vision::tracks_from_clip(
             &clip,
             params,
             &DetectorKind::Background,
             &mut |_| {},
             &AtomicBool::new(false),
         )?;
-        return Ok((tracks, true));
+        return Ok((tracks, Some(stats.tracker)));
     }
-    let input = parse_tracks(bytes, ParseLimits::default())?;
-    let tracked = matches!(input, TrackInput::Unlabeled(_));
-    Ok((tracks_from_input(input, params), tracked))
+    Ok(match parse_tracks(bytes, ParseLimits::default())? {
+        TrackInput::Labeled(tracks) => (tracks, None),
+        TrackInput::Unlabeled(d) => {
+            let (tracks, stats) = track_detections(&d, params);
+            (tracks, Some(stats))
+        }
+    })
+}
+
+/// What the tracker did, for the report's notes: how many tracks from how many drones in view,
+/// and why there are more tracks than drones when there are.
+pub fn tracker_note(s: &TrackerStats) -> String {
+    let mut note = format!(
+        "the tracker formed {} tracks ({} drones in view at most) from {} tracklets: {} joined to an earlier one across a gap, {} swaps undone where two drones passed too close to tell apart",
+        s.tracks, s.in_view, s.tracklets, s.joins, s.swaps
+    );
+    if s.tracks > s.in_view {
+        let _ = write!(
+            note,
+            "; {} more tracks than drones in view: drones lost for longer than track_max_gap_s, or whose return no lost drone's motion explains, are new tracks, never joined to another drone",
+            s.tracks - s.in_view
+        );
+    }
+    note
 }
 
 /// A clip archive read within the default limits and the frame-size cap of `params`, whose
@@ -144,13 +173,8 @@ fn front(
 ) -> Result<Front, InputError> {
     if !is_archive(bytes) {
         progress("parse", 0.0);
-        let (tracks, tracked) = tracks_from_bytes(bytes, params)?;
-        let note = tracked.then(|| {
-            format!(
-                "the rows carry no drone ids: the tracker formed {} tracks",
-                tracks.tracks.len()
-            )
-        });
+        let (tracks, tracker) = tracks_from_bytes(bytes, params)?;
+        let note = tracker.map(|s| format!("the rows carry no drone ids: {}", tracker_note(&s)));
         return Ok(Front {
             tracks,
             kind: "tracks",
@@ -174,7 +198,7 @@ fn front(
         cancel,
     )?;
     let note = format!(
-        "{} stereo pairs, {}: {} detections left, {} right ({} split as two touching drones, {} left out as three or more), {} triangulated; the tracker formed {} tracks",
+        "{} stereo pairs, {}: {} detections left, {} right ({} split as two touching drones, {} left out as three or more), {} triangulated; {}",
         stats.frames,
         detector.describe(),
         stats.left,
@@ -182,7 +206,7 @@ fn front(
         stats.split,
         stats.merged,
         stats.matched,
-        tracks.tracks.len()
+        tracker_note(&stats.tracker)
     );
     Ok(Front {
         tracks,
@@ -196,8 +220,9 @@ fn front(
 
 /// The whole analysis of a recording's bytes, as `swarmtopo analyze` and the server's workers
 /// run it: parse (and track) a track file, or run a stereo clip through the front end; analyse;
-/// evaluate against `truth` when given, else against a clip's own truth. `progress(stage,
-/// fraction)` is called as each stage starts; `cancel` is checked between stages.
+/// evaluate against `truth` when given, else against a clip's own truth, with the tracking
+/// scored against `truth_tracks` (or a clip's own true positions). `progress(stage, fraction)`
+/// is called as each stage starts; `cancel` is checked between stages.
 ///
 /// # Errors
 /// Malformed input, or the analysis stopped (cancelled, or no drones).
@@ -206,6 +231,7 @@ pub fn report_from_bytes(
     params: &Params,
     detector: &DetectorKind,
     truth: Option<&Truth>,
+    truth_tracks: Option<&Tracks>,
     progress: &mut dyn FnMut(&'static str, f64),
     cancel: &AtomicBool,
 ) -> Result<(Report, Tracks), InputError> {
@@ -227,15 +253,14 @@ pub fn report_from_bytes(
         let (t0, t1) = tracks.time_span().unwrap_or((0.0, 0.0));
         // The tracker names the drones of a clip: with the true positions its names are mapped
         // to the truth's before scoring; without them, names are compared as they are.
+        let true_tracks = truth_tracks.or(front.truth_tracks.as_ref());
         let mut found = report.findings();
-        if let Some(true_tracks) = &front.truth_tracks {
+        if let Some(true_tracks) = true_tracks {
             found = found.renamed(&identity_map(&tracks, true_tracks, TRACKING_MATCH_M));
         }
         let mut evaluation = evaluate(&found, truth, t0, t1);
-        evaluation.tracking = front
-            .truth_tracks
-            .as_ref()
-            .map(|true_tracks| score_tracking(&tracks, true_tracks, TRACKING_MATCH_M));
+        evaluation.tracking =
+            true_tracks.map(|true_tracks| score_tracking(&tracks, true_tracks, TRACKING_MATCH_M));
         report.evaluation = Some(evaluation);
     }
     Ok((report, tracks))
@@ -248,7 +273,7 @@ pub const TRACKING_MATCH_M: f64 = 0.5;
 ///
 /// # Errors
 /// An unreadable file, a malformed one (with the line and field), or a stereo archive.
-pub fn read_tracks(path: &Path, params: &Params) -> anyhow::Result<(Tracks, bool)> {
+pub fn read_tracks(path: &Path, params: &Params) -> anyhow::Result<(Tracks, Option<TrackerStats>)> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     tracks_from_bytes(&bytes, params).with_context(|| path.display().to_string())
 }
@@ -282,6 +307,29 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
+    let beside = args
+        .truth
+        .as_ref()
+        .map(|t| t.with_file_name("truth_tracks.csv"))
+        .filter(|p| p.is_file());
+    let truth_tracks = match args.truth_tracks.clone().or(beside) {
+        Some(path) => {
+            let bytes =
+                std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+            match parse_tracks(&bytes, ParseLimits::default())
+                .with_context(|| path.display().to_string())?
+            {
+                TrackInput::Labeled(t) => Some(t),
+                TrackInput::Unlabeled(_) => {
+                    anyhow::bail!(
+                        "{}: true positions need a drone id on every row",
+                        path.display()
+                    )
+                }
+            }
+        }
+        None => None,
+    };
     let bytes =
         std::fs::read(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
     let mut bar = ProgressBar::new();
@@ -290,6 +338,7 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         &params,
         &detector,
         truth.as_ref(),
+        truth_tracks.as_ref(),
         &mut |stage, f| bar.show(stage, f),
         &AtomicBool::new(false),
     );
@@ -435,6 +484,17 @@ pub fn summary(r: &Report) -> String {
                 s,
                 "  segments: topology right {:.0} % of the time",
                 100.0 * seg.agreement
+            );
+        }
+        if let Some(tr) = &ev.tracking {
+            let _ = writeln!(
+                s,
+                "  tracking: IDF1 {:.3}, {} identity switches, {:.2} tracks per drone, MOTA {:.3}, RMSE {:.1} cm",
+                tr.idf1,
+                tr.id_switches,
+                tr.fragmentation,
+                tr.mota,
+                100.0 * tr.rmse_m
             );
         }
     }

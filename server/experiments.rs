@@ -44,6 +44,10 @@ pub struct ExperimentsArgs {
     /// front end, at camera distances of 2-6 m (the paper's 5.1.6) and with static occluders.
     #[arg(long)]
     pub camera: bool,
+    /// Run the tracking experiments instead: the same flights without drone ids (3 cm noise,
+    /// drones hidden at times), tracked, and analysed beside the flights with their ids.
+    #[arg(long, conflicts_with = "camera")]
+    pub tracking: bool,
     /// With --camera: frames per second of the rendered clips.
     #[arg(long, default_value_t = 15.0)]
     pub fps: f64,
@@ -552,6 +556,7 @@ fn run_camera(
         params,
         &swarmtopo_pipeline::vision::DetectorKind::Background,
         Some(&run.truth),
+        None,
         &mut |_, _| {},
         &AtomicBool::new(false),
     )?;
@@ -576,6 +581,31 @@ fn run_camera(
         turn_r: ev.turns.recall,
         pairs_per_s: pairs as f64 / seconds,
     })
+}
+
+/// Runs `work(row, seed)` for every row of `rows` and every seed of `args`, on `threads`
+/// threads; each row's results in seed order.
+fn per_row<T: Send>(
+    rows: usize,
+    args: &ExperimentsArgs,
+    threads: usize,
+    work: &(dyn Fn(usize, u64) -> anyhow::Result<T> + Sync),
+) -> anyhow::Result<Vec<Vec<T>>> {
+    let seeds = args.first_seed..args.first_seed + args.seeds;
+    let jobs: Vec<(usize, u64)> = (0..rows)
+        .flat_map(|r| seeds.clone().map(move |s| (r, s)))
+        .collect();
+    let outs = parallel(jobs.len(), threads, &|i| work(jobs[i].0, jobs[i].1))?;
+    let mut by_row: Vec<Vec<T>> = (0..rows).map(|_| Vec::new()).collect();
+    for ((r, _), o) in jobs.into_iter().zip(outs) {
+        by_row[r].push(o);
+    }
+    Ok(by_row)
+}
+
+/// The mean of `f` over `runs` (0 for none).
+fn mean_of<T>(runs: &[T], f: fn(&T) -> f64) -> f64 {
+    runs.iter().map(f).sum::<f64>() / runs.len().max(1) as f64
 }
 
 /// Runs `work(i)` for `0..n` on `threads` threads; the results in order.
@@ -628,30 +658,17 @@ fn run_camera_table(args: &ExperimentsArgs, params: &Params, threads: usize) -> 
         height_m: 4.0,
         occluders: k,
     }));
-    let seeds: Vec<u64> = (args.first_seed..args.first_seed + args.seeds).collect();
-    let jobs: Vec<(usize, u64)> = (0..rows.len())
-        .flat_map(|r| seeds.iter().map(move |&s| (r, s)))
-        .collect();
     // Each run's front end uses two threads of its own.
     let started = std::time::Instant::now();
-    let outs = parallel(jobs.len(), threads.div_ceil(2), &|i| {
-        let (r, seed) = jobs[i];
+    let outs = per_row(rows.len(), args, threads.div_ceil(2), &|r, seed| {
         run_camera(args, &rows[r], seed, params)
     })?;
     println!(
         "| experiment | paper | runs | verdict | tracking RMSE | ID switches | MOTA | IDF1 | turn R | pairs/s |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|");
-    for (r, row) in rows.iter().enumerate() {
-        let mine: Vec<&CameraOutcome> = jobs
-            .iter()
-            .zip(&outs)
-            .filter(|((k, _), _)| *k == r)
-            .map(|(_, o)| o)
-            .collect();
-        let mean = |f: fn(&CameraOutcome) -> f64| {
-            mine.iter().map(|o| f(o)).sum::<f64>() / mine.len().max(1) as f64
-        };
+    for (row, mine) in rows.iter().zip(&outs) {
+        let mean = |f: fn(&CameraOutcome) -> f64| mean_of(mine, f);
         println!(
             "| {} | {} | {} | {:.0} % | {:.1} cm | {:.1} | {:.3} | {:.3} | {:.2} | {:.0} |",
             row.name,
@@ -676,6 +693,158 @@ fn run_camera_table(args: &ExperimentsArgs, params: &Params, threads: usize) -> 
     Ok(())
 }
 
+/// A row of the tracking table: how many drones, how many of them hidden at times, and for how
+/// long each time.
+struct TrackingRow {
+    drones: usize,
+    occlusion: f64,
+    gap_s: f64,
+    /// Counts towards the tracking targets.
+    target: bool,
+}
+
+/// The scores of one flight analysed without and with its ids.
+#[derive(Debug, Clone, Copy, Default)]
+struct TrackingOutcome {
+    idf1: f64,
+    /// Identity switches per drone per 300 s.
+    switches: f64,
+    fragmentation: f64,
+    verdict: f64,
+    f1: f64,
+    labeled_verdict: f64,
+    labeled_f1: f64,
+}
+
+/// Observation noise of the tracking rows, metres.
+const TRACKING_NOISE_M: f64 = 0.03;
+
+fn run_tracking(
+    args: &ExperimentsArgs,
+    row: &TrackingRow,
+    seed: u64,
+    params: &Params,
+) -> anyhow::Result<TrackingOutcome> {
+    use swarmtopo_pipeline::evaluate::{identity_map, score_tracking};
+    let cfg = SimConfig {
+        seed,
+        duration_s: args.duration,
+        drones: row.drones,
+        topology: mixed(seed, row.drones),
+        noise_m: TRACKING_NOISE_M,
+        occlusion: row.occlusion,
+        occlusion_len_s: row.gap_s,
+        ..SimConfig::default()
+    };
+    let cancel = AtomicBool::new(false);
+    let verdict_of = |ev: &swarmtopo_pipeline::evaluate::Evaluation| match &ev.segments {
+        Some(seg) => seg.agreement,
+        None => f64::from(u8::from(ev.verdict_correct)),
+    };
+    let labeled = simulate(&cfg)?;
+    let TrackInput::Labeled(tracks) = &labeled.observed else {
+        anyhow::bail!("labeled output expected")
+    };
+    let report = analyze(tracks, params, &mut |_, _| {}, &cancel)?;
+    let with_ids = evaluate(&report.findings(), &labeled.truth, 0.0, cfg.duration_s);
+    let run = simulate(&SimConfig {
+        unlabeled: true,
+        ..cfg.clone()
+    })?;
+    let TrackInput::Unlabeled(detections) = &run.observed else {
+        anyhow::bail!("unlabeled output expected")
+    };
+    let tracked = swarmtopo_pipeline::track::tracks_from_detections(detections, params);
+    let report = analyze(&tracked, params, &mut |_, _| {}, &cancel)?;
+    let found = report.findings().renamed(&identity_map(
+        &tracked,
+        &run.truth_tracks,
+        crate::analyze::TRACKING_MATCH_M,
+    ));
+    let ev = evaluate(&found, &run.truth, 0.0, cfg.duration_s);
+    let score = score_tracking(
+        &tracked,
+        &run.truth_tracks,
+        crate::analyze::TRACKING_MATCH_M,
+    );
+    Ok(TrackingOutcome {
+        idf1: score.idf1,
+        switches: score.id_switches as f64 / row.drones as f64 * 300.0 / cfg.duration_s,
+        fragmentation: score.fragmentation,
+        verdict: verdict_of(&ev),
+        f1: ev.edges.f1,
+        labeled_verdict: verdict_of(&with_ids),
+        labeled_f1: with_ids.edges.f1,
+    })
+}
+
+fn run_tracking_table(
+    args: &ExperimentsArgs,
+    params: &Params,
+    threads: usize,
+) -> anyhow::Result<()> {
+    let row = |drones, occlusion, gap_s, target| TrackingRow {
+        drones,
+        occlusion,
+        gap_s,
+        target,
+    };
+    let rows = [
+        row(9, 0.0, 3.0, false),
+        row(9, 0.15, 3.0, true),
+        row(9, 0.3, 3.0, true),
+        row(9, 0.15, 1.0, false),
+        row(9, 0.15, 8.0, false),
+        row(9, 0.3, 8.0, false),
+        row(20, 0.15, 3.0, true),
+        row(20, 0.3, 3.0, true),
+    ];
+    let started = std::time::Instant::now();
+    let outs = per_row(rows.len(), args, threads, &|r, seed| {
+        run_tracking(args, &rows[r], seed, params)
+    })?;
+    println!(
+        "| drones without ids, mixed | runs | IDF1 | switches per drone per 300 s | tracks per drone | verdict | with ids | edge F1 | with ids |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for (row, mine) in rows.iter().zip(&outs) {
+        let mean = |f: fn(&TrackingOutcome) -> f64| mean_of(mine, f);
+        let hidden = if row.occlusion > 0.0 {
+            format!(
+                "{:.0} % hidden at times, gaps {} s",
+                100.0 * row.occlusion,
+                row.gap_s
+            )
+        } else {
+            "none hidden".to_string()
+        };
+        println!(
+            "| {} drones, {hidden}{} | {} | {:.3} | {:.2} | {:.2} | {:.0} % | {:.0} % | {:.2} | {:.2} |",
+            row.drones,
+            if row.target { " (target)" } else { "" },
+            mine.len(),
+            mean(|o| o.idf1),
+            mean(|o| o.switches),
+            mean(|o| o.fragmentation),
+            100.0 * mean(|o| o.verdict),
+            100.0 * mean(|o| o.labeled_verdict),
+            mean(|o| o.f1),
+            mean(|o| o.labeled_f1),
+        );
+    }
+    println!();
+    println!(
+        "{} s flights, noise {:.0} cm, seeds {}-{}; {:.0} s on {} threads",
+        args.duration,
+        100.0 * TRACKING_NOISE_M,
+        args.first_seed,
+        args.first_seed + args.seeds - 1,
+        started.elapsed().as_secs_f64(),
+        threads
+    );
+    Ok(())
+}
+
 /// Runs every row and prints the table.
 ///
 /// # Errors
@@ -687,6 +856,12 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
             .threads
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
         return run_camera_table(args, &params, threads);
+    }
+    if args.tracking {
+        let threads = args
+            .threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        return run_tracking_table(args, &params, threads);
     }
     let rows = rows(args.duration);
     let jobs: Vec<(usize, u64)> = (0..rows.len())
@@ -718,9 +893,7 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
         "| experiment | paper | runs | verdict | edge P | edge F1 | turn P | turn R | turn acc | pattern share |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|");
-    let mean = |v: &[Outcome], f: fn(&Outcome) -> f64| {
-        v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
-    };
+    let mean = mean_of::<Outcome>;
     let print_row = |name: &str, paper: &str, outs: &[Outcome]| {
         println!(
             "| {} | {} | {} | {:.0} % | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} % |",

@@ -1092,6 +1092,7 @@ pub fn report_from_value(r: &Value) -> pb::Report {
                     id_switches: count("id_switches"),
                     mota: real("mota"),
                     idf1: real("idf1"),
+                    fragmentation: real("fragmentation"),
                     matched: count("matched"),
                     truth_points: count("truth_points"),
                     tracked_points: count("tracked_points"),

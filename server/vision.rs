@@ -10,7 +10,7 @@ use image::GrayImage;
 use swarmtopo_pipeline::analysis::AnalysisError;
 use swarmtopo_pipeline::clip::{Clip, ClipError};
 use swarmtopo_pipeline::detect::Detection;
-use swarmtopo_pipeline::track::tracks_from_detections;
+use swarmtopo_pipeline::track::track_detections;
 use swarmtopo_pipeline::vision::{
     DetectorKind, FrontStats, detections, frame_points, match_settings,
 };
@@ -40,7 +40,7 @@ pub fn tracks_from_clip(
     let n = clip.frames.len();
     // A camera's thread ends when the matching stops listening (its receiver is dropped on
     // any early return), at cancellation, or at the clip's end.
-    let (points, stats) = std::thread::scope(|s| {
+    let (points, mut stats) = std::thread::scope(|s| {
         let mut sides: Vec<Receiver<SideResult>> = Vec::new();
         for right in [false, true] {
             let (tx, rx) = sync_channel(AHEAD);
@@ -68,7 +68,9 @@ pub fn tracks_from_clip(
     if cancel.load(Ordering::Relaxed) {
         return Err(AnalysisError::Cancelled("track").into());
     }
-    Ok((tracks_from_detections(&detections(points), params), stats))
+    let (tracks, tracker) = track_detections(&detections(points), params);
+    stats.tracker = tracker;
+    Ok((tracks, stats))
 }
 
 /// One camera: the frames its detector starts from (the background's), then every frame

@@ -279,6 +279,7 @@ impl Worker {
                     &params,
                     &detector,
                     truth.as_ref(),
+                    None,
                     &mut |stage, f| {
                         let _ = progress_tx.send((stage, f));
                     },

@@ -724,7 +724,13 @@ fn unlabeled_detections_are_tracked_with_few_identity_switches() {
             assert!(score.mota > 0.97, "{score:?}");
         }
         if occlusion > 0.0 {
-            continue; // re-identification after occlusion is not yet good enough to keep the verdict
+            // Drones hidden for seconds come back as new tracklets, joined to their own.
+            assert!(score.idf1 > 0.9, "{score:?}");
+            assert!(
+                tracked.tracks.len() <= 11,
+                "{} tracks",
+                tracked.tracks.len()
+            );
         }
         // The same flight with its ids: tracking must not change what the analysis finds.
         let labeled = simulate(&SimConfig {

@@ -281,6 +281,9 @@ pub struct TrackingScore {
     /// drone for the whole flight (the assignment that maximises IDTP, the points within the
     /// distance of the drone they are given to).
     pub idf1: f64,
+    /// Tracks per true drone: the distinct tracks matched to each true drone over the flight,
+    /// averaged over the drones matched at all (1.0 when every drone kept one track).
+    pub fragmentation: f64,
     /// Matched points.
     pub matched: usize,
     /// True points (every sample of every drone, hidden ones included).
@@ -390,8 +393,11 @@ impl Findings {
     }
 }
 
-/// Matches tracked points to true positions frame by frame (an optimal assignment, pairs
-/// within `max_dist_m`) and counts identity switches.
+/// Matches tracked points to true positions frame by frame and counts identity switches, as
+/// the CLEAR MOT metrics do: a true drone keeps the track it was matched to in the last frame
+/// while that track is still within `max_dist_m` of it; the others are matched by an optimal
+/// assignment (pairs within `max_dist_m`). So two drones passing closer than the noise do not
+/// count as switching tracks at every frame where the nearer one changes.
 pub fn score_tracking(
     found: &crate::Tracks,
     truth: &crate::Tracks,
@@ -400,27 +406,53 @@ pub fn score_tracking(
     let (ff, tf) = (frames(found), frames(truth));
     let (mut matched, mut sq, mut switches) = (0usize, 0.0, 0usize);
     let mut last: BTreeMap<usize, usize> = BTreeMap::new();
+    let mut followed: BTreeMap<usize, BTreeSet<usize>> = BTreeMap::new();
+    let d2 = |a: &[f64; 3], b: &[f64; 3]| {
+        (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+    };
     for (k, t_pts) in &tf {
         let Some(f_pts) = ff.get(k) else { continue };
-        let cost: Vec<Vec<Option<f64>>> = t_pts
+        // Matches kept from the last frame, then the optimal assignment of the rest.
+        let mut pairs: Vec<(usize, usize)> = Vec::new();
+        let mut f_taken = vec![false; f_pts.len()];
+        let mut t_free = Vec::new();
+        for (ti, (truth_id, a)) in t_pts.iter().enumerate() {
+            let kept = last.get(truth_id).and_then(|prev| {
+                f_pts.iter().position(|(found_id, b)| {
+                    found_id == prev && d2(a, b) <= max_dist_m * max_dist_m
+                })
+            });
+            match kept.filter(|&fi| !f_taken[fi]) {
+                Some(fi) => {
+                    f_taken[fi] = true;
+                    pairs.push((ti, fi));
+                }
+                None => t_free.push(ti),
+            }
+        }
+        let f_free: Vec<usize> = (0..f_pts.len()).filter(|&fi| !f_taken[fi]).collect();
+        let cost: Vec<Vec<Option<f64>>> = t_free
             .iter()
-            .map(|(_, a)| {
-                f_pts
+            .map(|&ti| {
+                f_free
                     .iter()
-                    .map(|(_, b)| {
-                        let d =
-                            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
-                                .sqrt();
-                        (d <= max_dist_m).then_some(d * d)
+                    .map(|&fi| {
+                        let e = d2(&t_pts[ti].1, &f_pts[fi].1);
+                        (e <= max_dist_m * max_dist_m).then_some(e)
                     })
                     .collect()
             })
             .collect();
-        for (ti, m) in crate::track::assign(&cost).into_iter().enumerate() {
-            let Some(fi) = m else { continue };
+        for (r, m) in crate::track::assign(&cost).into_iter().enumerate() {
+            if let Some(c) = m {
+                pairs.push((t_free[r], f_free[c]));
+            }
+        }
+        for (ti, fi) in pairs {
             matched += 1;
-            sq += cost[ti][fi].unwrap_or(0.0);
+            sq += d2(&t_pts[ti].1, &f_pts[fi].1);
             let (truth_id, found_id) = (t_pts[ti].0, f_pts[fi].0);
+            followed.entry(truth_id).or_default().insert(found_id);
             if last
                 .insert(truth_id, found_id)
                 .is_some_and(|prev| prev != found_id)
@@ -455,6 +487,11 @@ pub fn score_tracking(
             2.0 * idtp as f64 / (truth_points + tracked_points) as f64
         } else {
             0.0
+        },
+        fragmentation: if followed.is_empty() {
+            0.0
+        } else {
+            followed.values().map(BTreeSet::len).sum::<usize>() as f64 / followed.len() as f64
         },
         matched,
         truth_points,
@@ -644,5 +681,50 @@ mod tests {
         let json = serde_json::to_value(&ev).unwrap();
         assert_eq!(json["turns"]["fn"], 0);
         assert_eq!(json["truth_topology"], "star");
+    }
+
+    fn track(id: &str, pts: impl Iterator<Item = (f64, f64, f64)>) -> crate::Track {
+        crate::Track {
+            id: id.to_string(),
+            points: pts
+                .map(|(t, x, y)| crate::TrackPoint { t, x, y, z: 1.0 })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn drones_passing_closer_than_the_noise_keep_their_tracks_and_a_split_is_fragmentation() {
+        // Two true drones 2 cm apart for 10 frames; each track follows its own drone, every
+        // other frame 1.5 cm off towards the other one: the nearest pairing flips at every
+        // frame, but both tracks stay within the distance of their drones.
+        let frames = || (0..10).map(|k| k as f64 * 0.1);
+        let even = |t: f64| f64::from(u8::from((t * 10.0).round() as i64 % 2 == 0));
+        let truth = crate::Tracks {
+            tracks: vec![
+                track("a", frames().map(|t| (t, 0.0, 0.0))),
+                track("b", frames().map(|t| (t, 0.0, 0.02))),
+            ],
+        };
+        let found = crate::Tracks {
+            tracks: vec![
+                track("1", frames().map(|t| (t, 0.0, 0.015 * even(t)))),
+                track("2", frames().map(|t| (t, 0.0, 0.02 - 0.015 * even(t)))),
+            ],
+        };
+        let s = score_tracking(&found, &truth, 0.5);
+        assert_eq!(s.matched, 20);
+        assert_eq!(s.id_switches, 0, "{s:?}");
+        assert!((s.fragmentation - 1.0).abs() < 1e-12, "{s:?}");
+        // Drone a's track ends halfway and another takes over: one switch, a in two tracks.
+        let found = crate::Tracks {
+            tracks: vec![
+                track("1", frames().take(5).map(|t| (t, 0.0, 0.0))),
+                track("3", frames().skip(5).map(|t| (t, 0.0, 0.0))),
+                track("2", frames().map(|t| (t, 0.0, 0.02))),
+            ],
+        };
+        let s = score_tracking(&found, &truth, 0.01);
+        assert_eq!(s.id_switches, 1, "{s:?}");
+        assert!((s.fragmentation - 1.5).abs() < 1e-12, "{s:?}");
     }
 }

@@ -5,7 +5,8 @@
 //! simulator all call the same functions.
 //!
 //! Modules, in the order the data flows:
-//! - [`tracks`]: the track-stream formats (CSV and NDJSON) to [`Tracks`].
+//! - [`tracks`]: the track-stream formats (CSV and NDJSON) to [`Tracks`]; rows without ids go
+//!   through [`track`], the online tracker, and [`link`], its tracklets joined into identities.
 //! - [`resample`]: each drone onto a uniform time grid, split at long gaps.
 //! - [`smooth`]: CCMA, the curvature-corrected moving average.
 //! - [`turns`]: major turns from the heading change over a time window.
@@ -35,6 +36,7 @@ pub mod detect;
 pub mod episodes;
 pub mod evaluate;
 pub mod graph;
+pub mod link;
 pub mod metrics;
 #[cfg(feature = "onnx")]
 pub mod onnx;

@@ -66,6 +66,14 @@ pub struct Params {
     pub track_confirm_hits: usize,
     /// A confirmed track unseen for longer than this is ended, seconds.
     pub track_coast_s: f64,
+    /// Longest gap across which a lost track is joined to a later one (see [`crate::link`]),
+    /// seconds.
+    pub track_max_gap_s: f64,
+    /// Gate of that join on the squared Mahalanobis distance of the later track's start from
+    /// where the lost drone should be (χ², 3 degrees of freedom; 16.27 is its 99.9 % point).
+    pub track_link_gate: f64,
+    /// Drift of a lost drone's place in its formation, metres per √s.
+    pub track_drift_m: f64,
     /// A track spanning less than this is dropped (a ghost of blobs merging and splitting),
     /// seconds.
     pub track_min_s: f64,
@@ -128,7 +136,10 @@ impl Default for Params {
             stereo_row_tol_px: 2.0,
             track_gate: 11.34,
             track_confirm_hits: 3,
-            track_coast_s: 5.0,
+            track_coast_s: 0.5,
+            track_max_gap_s: 10.0,
+            track_link_gate: 16.27,
+            track_drift_m: 0.15,
             track_min_s: 2.0,
             track_accel_mps2: 1.0,
             track_noise_m: 0.05,
@@ -166,7 +177,7 @@ pub enum ParamError {
 }
 
 /// `(name, rule)` of every parameter, in declaration order.
-const NAMES: [&str; 31] = [
+const NAMES: [&str; 34] = [
     "resample_hz",
     "max_gap_s",
     "smooth",
@@ -192,6 +203,9 @@ const NAMES: [&str; 31] = [
     "track_gate",
     "track_confirm_hits",
     "track_coast_s",
+    "track_max_gap_s",
+    "track_link_gate",
+    "track_drift_m",
     "track_min_s",
     "track_accel_mps2",
     "track_noise_m",
@@ -317,6 +331,13 @@ impl Params {
             }
             "track_coast_s" => {
                 self.track_coast_s = within(false, 600.0, "must be in [0, 600] seconds")?
+            }
+            "track_max_gap_s" => {
+                self.track_max_gap_s = within(false, 3600.0, "must be in [0, 3600] seconds")?
+            }
+            "track_link_gate" => self.track_link_gate = within(true, 1e6, "must be in (0, 1e6]")?,
+            "track_drift_m" => {
+                self.track_drift_m = within(true, 100.0, "must be in (0, 100] metres per √s")?
             }
             "track_min_s" => {
                 self.track_min_s = within(false, 3600.0, "must be in [0, 3600] seconds")?

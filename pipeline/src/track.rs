@@ -12,6 +12,7 @@
 //! still seen, since a drone flies with its swarm, and its uncertainty grows more slowly. Only confirmed tracks are output, with the detections they
 //! were given (not the predictions).
 
+use crate::link::{LinkSettings, link, new_drone_cost, repair_encounters};
 use crate::params::Params;
 use crate::tracks::{Detections, Track, TrackPoint, Tracks};
 
@@ -180,10 +181,67 @@ pub fn assign(cost: &[Vec<Option<f64>>]) -> Vec<Option<usize>> {
     out
 }
 
+/// What the tracker did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct TrackerStats {
+    /// Tracklets of the online tracker (confirmed tracks, ended where their drone was lost).
+    pub tracklets: usize,
+    /// Tracklets joined to an earlier one across a gap.
+    pub joins: usize,
+    /// Encounters at which two tracks were swapped back.
+    pub swaps: usize,
+    /// The most detections in one frame, reached in at least 1 % of the frames: the number of
+    /// drones in view.
+    pub in_view: usize,
+    /// Tracks output.
+    pub tracks: usize,
+}
+
 /// Tracks unlabeled detections (sorted by time, as [`Detections`] guarantees) into labeled
-/// tracks named "1", "2", … in the order they were confirmed; tracks spanning less than
-/// `track_min_s` are dropped.
+/// tracks named "1", "2", … in the order they first appear; tracks spanning less than
+/// `track_min_s` are dropped. See [`track_detections`] for what the tracker did.
 pub fn tracks_from_detections(detections: &Detections, params: &Params) -> Tracks {
+    track_detections(detections, params).0
+}
+
+/// Smallest side of the box a swarm fills, metres: a flat swarm still has some height.
+const SWARM_MIN_SIDE_M: f64 = 1.0;
+
+/// The mean volume of the box the detections of one frame fill, each side at least
+/// [`SWARM_MIN_SIDE_M`], m³.
+fn swarm_volume(points: &[TrackPoint]) -> f64 {
+    let frames: Vec<f64> = points
+        .chunk_by(|a, b| a.t == b.t)
+        .map(|f| {
+            let side = |c: fn(&TrackPoint) -> f64| {
+                let (lo, hi) = f
+                    .iter()
+                    .map(c)
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                        (lo.min(v), hi.max(v))
+                    });
+                (hi - lo).max(SWARM_MIN_SIDE_M)
+            };
+            side(|p| p.x) * side(|p| p.y) * side(|p| p.z)
+        })
+        .collect();
+    frames.iter().sum::<f64>() / frames.len().max(1) as f64
+}
+
+/// The number of detections in one frame reached in at least 1 % of the frames.
+fn in_view(points: &[TrackPoint]) -> usize {
+    let mut counts: Vec<usize> = points
+        .chunk_by(|a, b| a.t == b.t)
+        .map(<[TrackPoint]>::len)
+        .collect();
+    counts.sort_unstable_by(|a, b| b.cmp(a));
+    counts.get(counts.len() / 100).copied().unwrap_or(0)
+}
+
+/// [`tracks_from_detections`], and what the tracker did: the online tracker (Kalman filters
+/// and an optimal assignment per frame) forms tracklets, [`crate::link`] joins them across
+/// gaps and decides again where two drones passed too close to tell apart.
+pub fn track_detections(detections: &Detections, params: &Params) -> (Tracks, TrackerStats) {
     let r = params.track_noise_m.powi(2);
     let q = params.track_accel_mps2.powi(2);
     let mut filters: Vec<Filter> = Vec::new();
@@ -299,59 +357,124 @@ pub fn tracks_from_detections(detections: &Detections, params: &Params) -> Track
             .filter_map(|f| f.confirmed.map(|id| (id, f.points))),
     );
     finished.sort_by_key(|(id, _)| *id);
+    let tracklets: Vec<Vec<TrackPoint>> = finished.into_iter().map(|(_, p)| p).collect();
+    let seen = in_view(pts);
+    let settings = LinkSettings {
+        max_gap_s: params.track_max_gap_s,
+        gate: params.track_link_gate,
+        drift_m: params.track_drift_m,
+        noise_m: params.track_noise_m,
+        new_cost: new_drone_cost(swarm_volume(pts), seen, tracklets.len()),
+    };
+    let chains = link(&tracklets, &settings);
+    let joins = tracklets.len() - chains.len();
+    let mut identities: Vec<Vec<TrackPoint>> = chains
+        .into_iter()
+        .map(|chain| {
+            chain
+                .into_iter()
+                .flat_map(|k| tracklets[k].iter().copied())
+                .collect()
+        })
+        .collect();
+    // Two detections closer than this can each fall within the other's gate.
+    let ambiguous_m = params.track_noise_m * (2.0 * params.track_gate).sqrt();
+    let swaps = repair_encounters(&mut identities, ambiguous_m, &settings);
+    identities.sort_by(|a: &Vec<TrackPoint>, b| {
+        let first = |p: &Vec<TrackPoint>| p.first().map_or(0.0, |f| f.t);
+        first(a).total_cmp(&first(b))
+    });
     // A track shorter than the minimum is a ghost of blobs merging and splitting, not a drone.
     let span = |p: &[TrackPoint]| p.last().map_or(0.0, |l| l.t) - p.first().map_or(0.0, |f| f.t);
-    Tracks {
-        tracks: finished
+    let tracks = Tracks {
+        tracks: identities
             .into_iter()
-            .filter(|(_, points)| span(points) >= params.track_min_s)
+            .filter(|points| span(points) >= params.track_min_s)
             .enumerate()
-            .map(|(k, (_, points))| Track {
+            .map(|(k, points)| Track {
                 id: (k + 1).to_string(),
                 points,
             })
             .collect(),
-    }
+    };
+    let stats = TrackerStats {
+        tracklets: tracklets.len(),
+        joins,
+        swaps,
+        in_view: seen,
+        tracks: tracks.tracks.len(),
+    };
+    (tracks, stats)
 }
 
 /// The assignment of [`assign`], solved separately on each connected part of the gating
 /// graph (rows and columns linked by a finite cost).
 fn assign_by_parts(cost: &[Vec<Option<f64>>], cols: usize) -> Vec<Option<usize>> {
-    let rows = cost.len();
+    let edges: Vec<(usize, usize, f64)> = cost
+        .iter()
+        .enumerate()
+        .flat_map(|(r, row)| {
+            row.iter()
+                .enumerate()
+                .filter_map(move |(c, v)| v.map(|v| (r, c, v)))
+        })
+        .collect();
+    assign_sparse(cost.len(), cols, &edges)
+}
+
+/// The assignment of [`assign`] for `rows` × `cols` with only the pairs of `edges` (row,
+/// column, cost) allowed, solved on each connected part of those pairs on its own, so that a
+/// large sparse problem costs many small dense ones. Returns, per row, its column.
+pub fn assign_sparse(
+    rows: usize,
+    cols: usize,
+    edges: &[(usize, usize, f64)],
+) -> Vec<Option<usize>> {
+    // Union-find over rows (0..rows) and columns (rows..rows + cols).
+    let mut parent: Vec<usize> = (0..rows + cols).collect();
+    fn root(parent: &mut [usize], mut k: usize) -> usize {
+        while parent[k] != k {
+            parent[k] = parent[parent[k]];
+            k = parent[k];
+        }
+        k
+    }
+    for &(r, c, _) in edges {
+        let (a, b) = (root(&mut parent, r), root(&mut parent, rows + c));
+        if a != b {
+            parent[a] = b;
+        }
+    }
+    /// The rows, columns and edges (indices into `edges`) of one part.
+    #[derive(Default)]
+    struct Part(Vec<usize>, Vec<usize>, Vec<usize>);
+    let mut parts: std::collections::BTreeMap<usize, Part> = std::collections::BTreeMap::new();
+    for (k, &(r, _, _)) in edges.iter().enumerate() {
+        let key = root(&mut parent, r);
+        parts.entry(key).or_default().2.push(k);
+    }
+    for r in 0..rows {
+        let key = root(&mut parent, r);
+        if let Some(part) = parts.get_mut(&key) {
+            part.0.push(r);
+        }
+    }
+    for c in 0..cols {
+        let key = root(&mut parent, rows + c);
+        if let Some(part) = parts.get_mut(&key) {
+            part.1.push(c);
+        }
+    }
     let mut out = vec![None; rows];
-    let mut row_seen = vec![false; rows];
-    let mut col_seen = vec![false; cols];
-    for r0 in 0..rows {
-        if row_seen[r0] {
-            continue;
+    for Part(part_rows, part_cols, part_edges) in parts.values() {
+        let mut sub = vec![vec![None; part_cols.len()]; part_rows.len()];
+        for &k in part_edges {
+            let (r, c, v) = edges[k];
+            let (Ok(i), Ok(j)) = (part_rows.binary_search(&r), part_cols.binary_search(&c)) else {
+                continue;
+            };
+            sub[i][j] = Some(sub[i][j].map_or(v, |old: f64| old.min(v)));
         }
-        // Collect the part containing row r0.
-        let (mut part_rows, mut part_cols) = (vec![r0], Vec::new());
-        row_seen[r0] = true;
-        let mut k = 0;
-        while k < part_rows.len() {
-            let r = part_rows[k];
-            for c in 0..cols {
-                if cost[r][c].is_some() && !col_seen[c] {
-                    col_seen[c] = true;
-                    part_cols.push(c);
-                    for (r2, seen) in row_seen.iter_mut().enumerate() {
-                        if !*seen && cost[r2][c].is_some() {
-                            *seen = true;
-                            part_rows.push(r2);
-                        }
-                    }
-                }
-            }
-            k += 1;
-        }
-        if part_cols.is_empty() {
-            continue;
-        }
-        let sub: Vec<Vec<Option<f64>>> = part_rows
-            .iter()
-            .map(|&r| part_cols.iter().map(|&c| cost[r][c]).collect())
-            .collect();
         for (i, m) in assign(&sub).into_iter().enumerate() {
             out[part_rows[i]] = m.map(|j| part_cols[j]);
         }
@@ -519,5 +642,122 @@ mod tests {
             tracks_from_detections(&d, &Params::default()).tracks.len(),
             1
         );
+    }
+
+    /// Detections at 30 Hz for `secs` of drones flying `paths`, drone k unseen where
+    /// `hidden(k, t)`; each with a little noise (1 cm) so that no two are ever equal.
+    fn flight(
+        paths: &[&dyn Fn(f64) -> [f64; 3]],
+        secs: f64,
+        hidden: &dyn Fn(usize, f64) -> bool,
+    ) -> Detections {
+        let mut points = Vec::new();
+        let mut k = 0u64;
+        let mut jitter = || {
+            // A small deterministic sequence in [-0.01, 0.01].
+            k = k
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((k >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.02
+        };
+        for f in 0..(secs * 30.0) as usize {
+            let t = f as f64 / 30.0;
+            for (d, path) in paths.iter().enumerate() {
+                if !hidden(d, t) {
+                    let p = path(t);
+                    points.push(TrackPoint {
+                        t,
+                        x: p[0] + jitter(),
+                        y: p[1] + jitter(),
+                        z: p[2] + jitter(),
+                    });
+                }
+            }
+        }
+        Detections { points }
+    }
+
+    /// For each track, the drones of `paths` its points were nearest to (one per track when
+    /// no identity was switched).
+    fn owners(tracks: &Tracks, paths: &[&dyn Fn(f64) -> [f64; 3]]) -> Vec<Vec<usize>> {
+        tracks
+            .tracks
+            .iter()
+            .map(|tr| {
+                let mut own: Vec<usize> = tr
+                    .points
+                    .iter()
+                    .map(|p| {
+                        let d = |k: usize| {
+                            let q = paths[k](p.t);
+                            (q[0] - p.x).powi(2) + (q[1] - p.y).powi(2) + (q[2] - p.z).powi(2)
+                        };
+                        (0..paths.len())
+                            .min_by(|&a, &b| d(a).total_cmp(&d(b)))
+                            .unwrap_or(0)
+                    })
+                    .collect();
+                own.dedup();
+                own
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_drone_hidden_for_6_s_while_two_others_cross_where_it_vanished_keeps_its_id() {
+        // Drone 0 flies along x at 0.5 m/s and is hidden from 4 s to 10 s, vanishing at
+        // (2, 0). Drones 1 and 2 fly across that point from either side at 5 s and 7 s.
+        let hidden_one = |t: f64| [0.5 * t, 0.0, 1.0];
+        let cross_a = |t: f64| [2.0 + 0.4 * (t - 5.0), -0.4 * (t - 5.0), 1.0];
+        let cross_b = |t: f64| [2.0 - 0.3 * (t - 7.0), -0.3 * (t - 7.0), 1.0];
+        let paths: [&dyn Fn(f64) -> [f64; 3]; 3] = [&hidden_one, &cross_a, &cross_b];
+        let d = flight(&paths, 16.0, &|k, t| k == 0 && (4.0..10.0).contains(&t));
+        let t = tracks_from_detections(&d, &Params::default());
+        assert_eq!(owners(&t, &paths), [vec![0], vec![1], vec![2]]);
+        assert!(
+            t.tracks[0].points.iter().any(|p| p.t < 4.0)
+                && t.tracks[0].points.iter().any(|p| p.t > 10.0),
+            "one track across the gap"
+        );
+        // Without the join across gaps, the drone comes back as a new track.
+        let no_joins = Params {
+            track_max_gap_s: 0.0,
+            ..Params::default()
+        };
+        assert_eq!(tracks_from_detections(&d, &no_joins).tracks.len(), 4);
+    }
+
+    #[test]
+    fn two_drones_that_swap_places_while_hidden_are_told_apart_by_their_motion() {
+        // Drones 0 and 1 fly along x 1 m apart; from 4 s to 8 s each moves across to the
+        // other's line at 0.25 m/s, hidden from 5 s to 9 s. Where they reappear, drone 0 is
+        // where drone 1 was: only their motion when they were lost tells them apart. A third
+        // drone flies on, seen throughout.
+        let lateral = |t: f64| 0.25 * (t.clamp(4.0, 8.0) - 4.0);
+        let first = move |t: f64| [0.5 * t, lateral(t), 1.0];
+        let second = move |t: f64| [0.5 * t, 1.0 - lateral(t), 1.0];
+        let third = |t: f64| [0.5 * t, 3.0, 1.0];
+        let paths: [&dyn Fn(f64) -> [f64; 3]; 3] = [&first, &second, &third];
+        let d = flight(&paths, 14.0, &|k, t| k < 2 && (5.0..9.0).contains(&t));
+        let t = tracks_from_detections(&d, &Params::default());
+        let mut own = owners(&t, &paths);
+        own.sort();
+        assert_eq!(own, [vec![0], vec![1], vec![2]]);
+    }
+
+    #[test]
+    fn a_drone_that_leaves_for_good_is_not_glued_to_another() {
+        // Drone 0 is lost for good at 5 s; drone 1, 1 m beside it, is hidden from 5.5 s to
+        // 8 s: its reappearance is its own, not the lost drone's.
+        let leaves = |t: f64| [0.5 * t, 0.0, 1.0];
+        let stays = |t: f64| [0.5 * t, 1.0, 1.0];
+        let paths: [&dyn Fn(f64) -> [f64; 3]; 2] = [&leaves, &stays];
+        let d = flight(&paths, 14.0, &|k, t| {
+            (k == 0 && t >= 5.0) || (k == 1 && (5.5..8.0).contains(&t))
+        });
+        let t = tracks_from_detections(&d, &Params::default());
+        assert_eq!(owners(&t, &paths), [vec![0], vec![1]]);
+        let end_of_lost = t.tracks[0].points.last().map_or(0.0, |p| p.t);
+        assert!(end_of_lost < 5.0, "{end_of_lost}");
     }
 }

@@ -27,6 +27,8 @@ pub struct FrontStats {
     pub split: usize,
     /// Blobs left out as merged images of three or more drones (both cameras).
     pub merged: usize,
+    /// What the tracker did with the triangulated points.
+    pub tracker: crate::track::TrackerStats,
 }
 
 /// A blob larger than this many times the median blob of its image is more than one drone:
