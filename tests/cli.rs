@@ -420,6 +420,26 @@ fn analyze_tracks_unlabeled_detections() {
     assert!(report["notes"].to_string().contains("the tracker formed"));
     assert_eq!(report["verdict"]["topology"], "line");
     assert_eq!(labeled_file(&out).tracks.len(), 6);
+    // truth_tracks.csv beside the truth: the tracking is scored and the tracker's drones are
+    // renamed to the true ones before the links are.
+    let tracking = &report["evaluation"]["tracking"];
+    assert!(tracking["idf1"].as_f64().unwrap() > 0.95, "{tracking}");
+    assert!(tracking["fragmentation"].as_f64().unwrap() < 1.2, "{tracking}");
+    let edges = &report["evaluation"]["edges"];
+    assert!(edges["f1"].as_f64().unwrap() > 0.9, "{edges}");
+    // True positions need ids.
+    let dir = tmp.path().join("sim");
+    let o = swarmtopo(&[
+        "analyze",
+        dir.join("tracks.csv").to_str().unwrap(),
+        "--truth",
+        dir.join("truth.json").to_str().unwrap(),
+        "--truth-tracks",
+        dir.join("tracks.csv").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("true positions need a drone id"), "{err}");
 }
 
 #[test]

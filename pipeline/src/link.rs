@@ -71,10 +71,12 @@ pub struct LinkSettings {
 
 /// The cost of a start that is no lost drone's return, as [`LinkSettings::new_cost`]: a new
 /// drone, anywhere in the `volume_m3` the swarm fills, with the prior share of new drones
-/// among all tracklet starts, `in_view` of `tracklets` (each drone's first tracklet is new,
-/// every other one a return).
-pub fn new_drone_cost(volume_m3: f64, in_view: usize, tracklets: usize) -> f64 {
-    let share = (in_view as f64 / tracklets.max(1) as f64).clamp(1e-3, 0.5);
+/// among the `later_starts` tracklets that start after the recording's first moments. The
+/// drones in view then are not new later; the `later_drones` more that are in view at some
+/// time came in once each: the share is `(later_drones + 1) / (later_starts + 2)`, the rule of
+/// succession (so that no count makes it 0 or 1).
+pub fn new_drone_cost(volume_m3: f64, later_drones: usize, later_starts: usize) -> f64 {
+    let share = (later_drones as f64 + 1.0) / (later_starts as f64 + 2.0);
     2.0 * volume_m3.max(1e-3).ln() + 2.0 * ((1.0 - share) / share).ln()
 }
 

@@ -204,6 +204,8 @@ pub fn tracks_from_detections(detections: &Detections, params: &Params) -> Track
     track_detections(detections, params).0
 }
 
+/// The drones seen within this of the first detection were there from the start, seconds.
+const FIRST_MOMENTS_S: f64 = 1.0;
 /// Smallest side of the box a swarm fills, metres: a flat swarm still has some height.
 const SWARM_MIN_SIDE_M: f64 = 1.0;
 
@@ -364,7 +366,25 @@ pub fn track_detections(detections: &Detections, params: &Params) -> (Tracks, Tr
         gate: params.track_link_gate,
         drift_m: params.track_drift_m,
         noise_m: params.track_noise_m,
-        new_cost: new_drone_cost(swarm_volume(pts), seen, tracklets.len()),
+        new_cost: {
+            // The drones in view in the first moments, and the tracklets that start later.
+            let t0 = pts.first().map_or(0.0, |p| p.t);
+            let early = &pts[..pts.partition_point(|p| p.t <= t0 + FIRST_MOMENTS_S)];
+            let at_start = early
+                .chunk_by(|a, b| a.t == b.t)
+                .map(<[TrackPoint]>::len)
+                .max()
+                .unwrap_or(0);
+            let later_starts = tracklets
+                .iter()
+                .filter(|t| t.first().is_some_and(|p| p.t > t0 + FIRST_MOMENTS_S))
+                .count();
+            new_drone_cost(
+                swarm_volume(pts),
+                seen.saturating_sub(at_start),
+                later_starts,
+            )
+        },
     };
     let chains = link(&tracklets, &settings);
     let joins = tracklets.len() - chains.len();
@@ -748,15 +768,18 @@ mod tests {
     #[test]
     fn a_drone_that_leaves_for_good_is_not_glued_to_another() {
         // Drone 0 is lost for good at 5 s; drone 1, 1 m beside it, is hidden from 5.5 s to
-        // 8 s: its reappearance is its own, not the lost drone's.
+        // 8 s: its reappearance is its own, not the lost drone's. Drone 2 comes in at 9 s,
+        // 1.1 m beside where the lost one would be: within the gate of a join, but a new
+        // drone explains it better than a lost one that strayed that far.
         let leaves = |t: f64| [0.5 * t, 0.0, 1.0];
         let stays = |t: f64| [0.5 * t, 1.0, 1.0];
-        let paths: [&dyn Fn(f64) -> [f64; 3]; 2] = [&leaves, &stays];
+        let comes = |t: f64| [0.5 * t, -1.1, 1.0];
+        let paths: [&dyn Fn(f64) -> [f64; 3]; 3] = [&leaves, &stays, &comes];
         let d = flight(&paths, 14.0, &|k, t| {
-            (k == 0 && t >= 5.0) || (k == 1 && (5.5..8.0).contains(&t))
+            (k == 0 && t >= 5.0) || (k == 1 && (5.5..8.0).contains(&t)) || (k == 2 && t < 9.0)
         });
         let t = tracks_from_detections(&d, &Params::default());
-        assert_eq!(owners(&t, &paths), [vec![0], vec![1]]);
+        assert_eq!(owners(&t, &paths), [vec![0], vec![1], vec![2]]);
         let end_of_lost = t.tracks[0].points.last().map_or(0.0, |p| p.t);
         assert!(end_of_lost < 5.0, "{end_of_lost}");
     }
