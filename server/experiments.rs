@@ -515,6 +515,7 @@ struct CameraOutcome {
     id_switches: f64,
     mota: f64,
     idf1: f64,
+    fragmentation: f64,
     turn_r: f64,
     pairs_per_s: f64,
 }
@@ -578,6 +579,7 @@ fn run_camera(
         id_switches: tracking.id_switches as f64,
         mota: tracking.mota,
         idf1: tracking.idf1,
+        fragmentation: tracking.fragmentation,
         turn_r: ev.turns.recall,
         pairs_per_s: pairs as f64 / seconds,
     })
@@ -664,13 +666,13 @@ fn run_camera_table(args: &ExperimentsArgs, params: &Params, threads: usize) -> 
         run_camera(args, &rows[r], seed, params)
     })?;
     println!(
-        "| experiment | paper | runs | verdict | tracking RMSE | ID switches | MOTA | IDF1 | turn R | pairs/s |"
+        "| experiment | paper | runs | verdict | tracking RMSE | ID switches | MOTA | IDF1 | tracks per drone | turn R | pairs/s |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for (row, mine) in rows.iter().zip(&outs) {
         let mean = |f: fn(&CameraOutcome) -> f64| mean_of(mine, f);
         println!(
-            "| {} | {} | {} | {:.0} % | {:.1} cm | {:.1} | {:.3} | {:.3} | {:.2} | {:.0} |",
+            "| {} | {} | {} | {:.0} % | {:.1} cm | {:.1} | {:.3} | {:.3} | {:.2} | {:.2} | {:.0} |",
             row.name,
             row.paper,
             mine.len(),
@@ -679,6 +681,7 @@ fn run_camera_table(args: &ExperimentsArgs, params: &Params, threads: usize) -> 
             mean(|o| o.id_switches),
             mean(|o| o.mota),
             mean(|o| o.idf1),
+            mean(|o| o.fragmentation),
             mean(|o| o.turn_r),
             mean(|o| o.pairs_per_s),
         );

@@ -424,7 +424,10 @@ fn analyze_tracks_unlabeled_detections() {
     // renamed to the true ones before the links are.
     let tracking = &report["evaluation"]["tracking"];
     assert!(tracking["idf1"].as_f64().unwrap() > 0.95, "{tracking}");
-    assert!(tracking["fragmentation"].as_f64().unwrap() < 1.2, "{tracking}");
+    assert!(
+        tracking["fragmentation"].as_f64().unwrap() < 1.2,
+        "{tracking}"
+    );
     let edges = &report["evaluation"]["edges"];
     assert!(edges["f1"].as_f64().unwrap() > 0.9, "{edges}");
     // True positions need ids.

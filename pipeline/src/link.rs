@@ -142,8 +142,8 @@ fn fit(pts: &[TrackPoint], at_end: bool, noise_var: f64) -> Option<EndState> {
 /// A join of `end` to `start` under the motion model (see the module doc): the squared
 /// Mahalanobis distance of `start` from the nearest point of the segment of positions a drone
 /// would reach by turning, at some moment of the gap, from its velocity at `end` to the one
-/// at `start`, and the variance of each coordinate there.
-fn join(end: &EndState, start: &EndState, settings: &LinkSettings) -> (f64, f64, f64) {
+/// at `start`, and the join's cost, −2 ln of the density of `start` under the model.
+fn join(end: &EndState, start: &EndState, settings: &LinkSettings) -> (f64, f64) {
     let g = start.t - end.t;
     // p(τ) = end.p + end.v·τ + start.v·(g − τ), τ ∈ [0, g]: the segment from a (τ = 0) to b.
     let a = [0, 1, 2].map(|i| end.p[i] + start.v[i] * g);
@@ -164,9 +164,9 @@ fn join(end: &EndState, start: &EndState, settings: &LinkSettings) -> (f64, f64,
     // is about (1/L)·N₂(perpendicular distance) along a segment of length L ≫ σ, and N₃ at a
     // point: so a join that needs a large change of velocity explains less than one that
     // needs none.
-    let tau_var = 2.0 * std::f64::consts::PI * var;
-    let cost = d2 + 2.0 * tau_var.ln() + 2.0 * (len2.sqrt() + tau_var.sqrt()).ln();
-    (d2, var, cost)
+    let two_pi_var = 2.0 * std::f64::consts::PI * var;
+    let cost = d2 + 2.0 * two_pi_var.ln() + 2.0 * (len2.sqrt() + two_pi_var.sqrt()).ln();
+    (d2, cost)
 }
 
 /// Joins `tracklets` (each in time order) into identities: returns, for each identity, the
@@ -191,7 +191,7 @@ pub fn link(tracklets: &[Vec<TrackPoint>], settings: &LinkSettings) -> Vec<Vec<u
             if start.t - end.t > settings.max_gap_s {
                 break;
             }
-            let (d2, _, cost) = join(end, &start, settings);
+            let (d2, cost) = join(end, &start, settings);
             if d2 <= settings.gate && cost < settings.new_cost {
                 edges.push((i, j, cost - settings.new_cost));
             }
@@ -331,7 +331,7 @@ pub fn repair_encounters(
         ) else {
             continue;
         };
-        let cost = |end: &EndState, start: &EndState| join(end, start, settings).2;
+        let cost = |end: &EndState, start: &EndState| join(end, start, settings).1;
         let keep = cost(&ea, &sa) + cost(&eb, &sb);
         let swap = cost(&ea, &sb) + cost(&eb, &sa);
         if swap < keep - ENCOUNTER_PRIOR_D2 {
