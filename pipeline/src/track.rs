@@ -1,16 +1,18 @@
 //! Tracking: unlabeled 3D detections to labeled tracks.
 //!
 //! One constant-velocity Kalman filter per drone (the axes are independent under an isotropic
-//! white-acceleration model, so each is a 2-state filter); detections are assigned to tracks
-//! each frame by an optimal assignment (Hungarian method) on the squared Mahalanobis distance,
-//! gated at `track_gate` (χ² with 3 degrees of freedom; 11.34 is its 99 % point). The
-//! assignment is solved per connected part of the gating graph, so a large swarm costs many
-//! small problems, not one big one. A new track is tentative until it has `track_confirm_hits`
-//! hits; a confirmed track coasts on its prediction through misses (its gate widens with its
-//! uncertainty) and keeps its identity when the drone reappears; it is dropped after
-//! `track_coast_s` without a hit; while it coasts it moves with the mean velocity of the tracks
-//! still seen, since a drone flies with its swarm, and its uncertainty grows more slowly. Only confirmed tracks are output, with the detections they
-//! were given (not the predictions).
+//! white-acceleration model, so each is a 2-state filter); detections are assigned to tracks each
+//! frame by an optimal assignment (Hungarian method) on the squared Mahalanobis distance, gated at
+//! `track_gate` (χ² with 3 degrees of freedom; 11.34 is its 99 % point); a track seen in the last
+//! frame that finds no detection in its gate gets a second pass, at twice the gate, over the
+//! detections no track took, before those start new tracks. The assignment is solved per connected
+//! part of the gating graph, so a large swarm costs many small problems, not one big one. A new
+//! track is tentative until it has `track_confirm_hits` hits; a confirmed track coasts on its
+//! prediction through misses (its gate widens with its uncertainty) and keeps its identity when the
+//! drone reappears; it is dropped after `track_coast_s` without a hit; while it coasts it moves
+//! with the mean velocity of the tracks still seen, since a drone flies with its swarm, and its
+//! uncertainty grows more slowly. Only confirmed tracks are output, with the detections they were
+//! given (not the predictions).
 
 use crate::link::{LinkSettings, link, new_drone_cost, repair_encounters};
 use crate::params::Params;
@@ -24,6 +26,10 @@ const COASTING_NOISE_RATIO: f64 = 0.03;
 const SWARM_MIN_TRACKS: usize = 3;
 /// A tentative track missing this many frames in a row is dropped.
 const TENTATIVE_MISSES: usize = 2;
+/// The gate of the second pass, for confirmed tracks seen in the last frame that found no detection
+/// in their own gate, relative to `track_gate`: 11.34 (99 %) becomes 22.7 (99.995 %, 3 degrees of
+/// freedom).
+const SECOND_GATE_RATIO: f64 = 2.0;
 
 /// One axis of a constant-velocity filter: position, velocity and their covariance.
 #[derive(Debug, Clone, Copy)]
@@ -287,26 +293,59 @@ pub fn track_detections(detections: &Detections, params: &Params) -> (Tracks, Tr
             }
         }
         // Gated costs, then the assignment per connected part of the gating graph.
-        let cost: Vec<Vec<Option<f64>>> = filters
-            .iter()
-            .map(|f| {
-                frame
-                    .iter()
-                    .map(|z| {
-                        let (d2, cost) = f.distance2_and_cost(z, r);
-                        (d2 <= params.track_gate).then_some(cost)
-                    })
-                    .collect()
-            })
-            .collect();
-        let matched = assign_by_parts(&cost, frame.len());
+        let gated = |gate: f64, rows: &[bool], cols: &[bool]| {
+            let cost: Vec<Vec<Option<f64>>> = filters
+                .iter()
+                .zip(rows)
+                .map(|(f, &row)| {
+                    frame
+                        .iter()
+                        .zip(cols)
+                        .map(|(z, &col)| {
+                            let (d2, cost) = f.distance2_and_cost(z, r);
+                            (row && col && d2 <= gate).then_some(cost)
+                        })
+                        .collect()
+                })
+                .collect();
+            assign_by_parts(&cost, frame.len())
+        };
+        let mut matched = gated(
+            params.track_gate,
+            &vec![true; filters.len()],
+            &vec![true; frame.len()],
+        );
         let mut taken = vec![false; frame.len()];
+        for j in matched.iter().flatten() {
+            taken[*j] = true;
+        }
+        // A confirmed drone's detection a little outside its gate is still its own likelier
+        // than a new drone's: the confirmed tracks seen in the last frame that found nothing
+        // get a second pass over the detections left over with a wider gate, before any of
+        // those starts a track. (At 99 % a gate misses one detection in a hundred; a new track
+        // started on it would compete with its own drone's track, the two taking turns at the
+        // drone.) A track already coasting gets none: its drone is hidden, and a detection
+        // outside its gate, which has widened, is more likely another drone coming back.
+        let missed: Vec<bool> = matched
+            .iter()
+            .zip(&filters)
+            .map(|(m, f)| m.is_none() && f.confirmed.is_some() && f.misses == 0)
+            .collect();
+        let free: Vec<bool> = taken.iter().map(|t| !t).collect();
+        if missed.contains(&true) && free.contains(&true) {
+            let second = gated(SECOND_GATE_RATIO * params.track_gate, &missed, &free);
+            for (i, m) in second.into_iter().enumerate() {
+                if let Some(j) = m {
+                    matched[i] = Some(j);
+                    taken[j] = true;
+                }
+            }
+        }
         for (i, m) in matched.iter().enumerate() {
             let f = &mut filters[i];
             match m {
                 Some(j) => {
                     let z = frame[*j];
-                    taken[*j] = true;
                     for (a, c) in f.axes.iter_mut().zip([z.x, z.y, z.z]) {
                         a.update(c, r);
                     }
@@ -782,5 +821,26 @@ mod tests {
         assert_eq!(owners(&t, &paths), [vec![0], vec![1], vec![2]]);
         let end_of_lost = t.tracks[0].points.last().map_or(0.0, |p| p.t);
         assert!(end_of_lost < 5.0, "{end_of_lost}");
+    }
+    #[test]
+    fn a_detection_just_outside_its_gate_is_its_drones_not_a_new_track() {
+        // Two drones 1 m apart with 1 cm noise; every 2 s, for two frames, drone 0's
+        // detection is off by 25 cm across its path: outside the 99 % gate of its track (about
+        // 20 cm at the default noise of 5 cm), inside the wider one of the second pass (29 cm).
+        let off = |t: f64| {
+            let f = (t * 30.0).round() as usize;
+            if f % 60 < 2 && f > 30 { 0.25 } else { 0.0 }
+        };
+        let first = move |t: f64| [0.5 * t, off(t), 1.0];
+        let second = |t: f64| [0.5 * t, 1.0, 1.0];
+        let paths: [&dyn Fn(f64) -> [f64; 3]; 2] = [&first, &second];
+        let d = flight(&paths, 20.0, &|_, _| false);
+        let t = tracks_from_detections(&d, &Params::default());
+        assert_eq!(owners(&t, &paths), [vec![0], vec![1]]);
+        assert_eq!(
+            t.tracks[0].points.len(),
+            600,
+            "every detection on drone 0's track"
+        );
     }
 }
