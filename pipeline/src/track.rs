@@ -302,8 +302,10 @@ pub fn track_detections(detections: &Detections, params: &Params) -> (Tracks, Tr
                         .iter()
                         .zip(cols)
                         .map(|(z, &col)| {
-                            let (d2, cost) = f.distance2_and_cost(z, r);
-                            (row && col && d2 <= gate).then_some(cost)
+                            // Pairs left out of this pass cost nothing to skip.
+                            (row && col)
+                                .then(|| f.distance2_and_cost(z, r))
+                                .and_then(|(d2, cost)| (d2 <= gate).then_some(cost))
                         })
                         .collect()
                 })
@@ -822,6 +824,7 @@ mod tests {
         let end_of_lost = t.tracks[0].points.last().map_or(0.0, |p| p.t);
         assert!(end_of_lost < 5.0, "{end_of_lost}");
     }
+
     #[test]
     fn a_detection_just_outside_its_gate_is_its_drones_not_a_new_track() {
         // Two drones 1 m apart with 1 cm noise; every 2 s, for two frames, drone 0's
