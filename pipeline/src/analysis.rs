@@ -9,7 +9,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::AtomicBool;
 
 use crate::cancel::{Cancel, Cancelled};
-use crate::cascade::{Cascades, ring_closure};
+use crate::cascade::{Cascades, ring_closure, sigmoid};
 use crate::classify::{Verdict, classify};
 use crate::episodes::{Episode, episodes_from_turns};
 use crate::graph::{
@@ -369,8 +369,12 @@ const SECOND_PARENT_SDS: f64 = 3.0;
 const RESOLUTION_SDS: f64 = 1.5;
 /// Share of episodes with one initiator above which the flight counts as single-initiator.
 const SINGLE_INITIATOR_SHARE: f64 = 0.9;
-/// How much tree-like verdicts are trusted when every manoeuvre started at one drone.
-const SINGLE_INITIATOR_DISCOUNT: f64 = 0.8;
+/// How much tree-like verdicts are trusted when every manoeuvre started at one drone and
+/// drones at the same hop from it are not linked (a link between them would never carry a
+/// manoeuvre first). It is a calibration, not a measurement of this flight: the share of such
+/// verdicts that were right over `swarmtopo experiments` (89 % on two sets of seeds), so that
+/// a confidence of 0.9 is right about nine times in ten on swarms of that mix.
+const SINGLE_INITIATOR_DISCOUNT: f64 = 0.9;
 
 /// The drone that started (nearly) every episode, when there is one and at least three episodes.
 fn single_initiator(episodes: &[Episode]) -> Option<String> {
@@ -517,7 +521,129 @@ pub fn infer(
     let mut graph = graph_from_episodes(episodes, drones, positions, params, cancel)?;
     weigh_links(&mut graph, episodes, positions, params, cancel)?;
     let verdict = verdict_of(&graph, episodes, params);
+    if verdict.topology == Topology::Mesh {
+        add_silent_mesh_links(&mut graph, episodes, positions);
+    }
     Ok((graph, verdict))
+}
+
+/// The `basis` prefix of a mesh's link between drones at the same hop from a fixed leader.
+const SILENT_BASIS: &str = "inferred: same hop from the leader";
+
+/// Where the verdict is a mesh and every manoeuvre started at one drone, the links between
+/// drones at the same hop from it that no manoeuvre can show first (see [`crate::spatial`]):
+/// each pair the timing leaves open (its link would not have delivered before either turned)
+/// is weighed by how far the swarm's links follow distance, against the cascade's prior of a
+/// link beyond a spanning tree, and kept when it is likelier than not. Only a mesh: in a tree
+/// or a ring laid out by formation, near drones at the same hop are mostly not linked, and
+/// distance cannot tell those apart; a mesh's second parents have already shown links beyond
+/// a tree. Where links do not follow distance, the distance weighs nothing and no link is
+/// added. The verdict stays what the timing gave: these links follow from it.
+fn add_silent_mesh_links(graph: &mut CommGraph, episodes: &[Episode], positions: &Positions<'_>) {
+    let Some(who) = leader_hiding_links(episodes, graph) else {
+        return;
+    };
+    let links = node_links(graph);
+    let named: Vec<(String, String)> = links
+        .iter()
+        .map(|&(a, b)| (graph.nodes[a].clone(), graph.nodes[b].clone()))
+        .collect();
+    let g = Undirected::new(&graph.nodes, &named);
+    let Some(hops) = g.index_of(&who).map(|w| g.hops_from(w)) else {
+        return;
+    };
+    let mut cascades = Cascades::new(episodes, &graph.nodes, graph.model);
+    if cascades.len() == 0 {
+        return;
+    }
+    cascades.impute_missed(&links);
+    let distances = pair_distances(episodes, &graph.nodes, positions);
+    let Some(prior) = distance_prior(&cascades, &links, &distances) else {
+        return;
+    };
+    let n = graph.nodes.len();
+    let mut adj: Vec<std::collections::BTreeSet<usize>> = vec![Default::default(); n];
+    for &(a, b) in &links {
+        adj[a].insert(b);
+        adj[b].insert(a);
+    }
+    // The open pairs, each with its log likelihood ratio of a link from where it flies (and
+    // what the timing says against one).
+    let mut open = Vec::new();
+    for a in 0..n {
+        for b in a + 1..n {
+            let (Some(ha), Some(hb), Some(d)) = (hops[a], hops[b], distances[a][b]) else {
+                continue;
+            };
+            if ha != hb || adj[a].contains(&b) || cascades.lead(a, b).together == 0 {
+                continue;
+            }
+            // The timing may refute such a link (its messages would have arrived before one
+            // of them turned), never show it: a gain is a jitter fitted, not a first arrival.
+            let timing = cascades.toggle_gain(&adj, a, b).min(0.0);
+            open.push((a, b, d, prior.log_ratio(d) + timing));
+        }
+    }
+    let base = cascades.link_log_odds();
+    let added: Vec<(usize, usize, f64, f64)> = open
+        .iter()
+        .map(|&(a, b, d, lr)| (a, b, sigmoid(base + lr), d))
+        .filter(|o| o.2 >= 0.5)
+        .collect();
+    if !added.is_empty() {
+        graph.notes.push(format!(
+            "{} links between drones at the same hop from drone {who} were inferred from where the \
+             drones fly (links here follow distance): no manoeuvre started elsewhere, so such a \
+             link is never first",
+            added.len()
+        ));
+    }
+    for (a, b, p, d) in added {
+        let lead = cascades.lead(a, b);
+        let (src, dst) = if lead.mean_s >= 0.0 { (a, b) } else { (b, a) };
+        graph.edges.push(GraphEdge {
+            source: graph.nodes[src].clone(),
+            target: graph.nodes[dst].clone(),
+            weight: p,
+            support: 0,
+            lag_s: lead.apart_s,
+            basis: format!(
+                "{SILENT_BASIS} {who} ({}), whose link no manoeuvre can show first: they fly \
+                 {d:.1} m apart, near enough for a link, where links follow distance as they do \
+                 here, to be likelier than not ({:.2})",
+                match hops[a].unwrap_or(0) {
+                    1 => "1 hop".to_string(),
+                    h => format!("{h} hops"),
+                },
+                p
+            ),
+        });
+    }
+}
+
+/// Each node's index in the graph.
+fn node_index(graph: &CommGraph) -> HashMap<&str, usize> {
+    graph
+        .nodes
+        .iter()
+        .enumerate()
+        .map(|(i, d)| (d.as_str(), i))
+        .collect()
+}
+
+/// The graph's links as pairs of indices into its nodes.
+fn node_links(graph: &CommGraph) -> Vec<(usize, usize)> {
+    let index = node_index(graph);
+    graph
+        .edges
+        .iter()
+        .filter_map(|e| {
+            Some((
+                *index.get(e.source.as_str())?,
+                *index.get(e.target.as_str())?,
+            ))
+        })
+        .collect()
 }
 
 /// The `basis` prefix of a ring's closing link inferred from a path's shape.
@@ -539,22 +665,8 @@ fn weigh_links(
     if cascades.len() == 0 {
         return Ok(());
     }
-    let index: HashMap<&str, usize> = graph
-        .nodes
-        .iter()
-        .enumerate()
-        .map(|(i, d)| (d.as_str(), i))
-        .collect();
-    let start: Vec<(usize, usize)> = graph
-        .edges
-        .iter()
-        .filter_map(|e| {
-            Some((
-                *index.get(e.source.as_str())?,
-                *index.get(e.target.as_str())?,
-            ))
-        })
-        .collect();
+    let index = node_index(graph);
+    let start = node_links(graph);
     cascades.impute_missed(&start);
     // Second parents: a drone that hears from two earlier turners loses the count of wins to the
     // one that is first more often, but the attribution still gives the other a share of its

@@ -20,13 +20,15 @@
 //! would have been first). Links that do not follow distance give a slope near zero and change
 //! nothing.
 //!
-//! It weighs one link only: the closing link of a chain ([`crate::cascade::ring_closure`]),
-//! which the chain's shape names. Weighing every pair the timing leaves open by it (a mesh's
-//! links between drones at the same hop) was measured and refused: in rings and trees laid
-//! out by formation, the open pairs that fly near each other (two drones a hop from the
-//! leader, two siblings) are mostly not linked, and the verdicts of fixed-leader rings and
-//! trees fell by 8–33 points for 17 gained on fixed-leader meshes. Distance alone cannot tell
-//! a mesh's silent links from a tree's near siblings.
+//! It weighs the closing link of a chain ([`crate::cascade::ring_closure`]), which the chain's
+//! shape names, and, once the timing has called the graph a mesh led always from one drone,
+//! that mesh's pairs at the same hop from the leader (`analysis::add_silent_mesh_links`).
+//! Weighing every pair the timing leaves open by it before the verdict was measured and
+//! refused: in rings and trees laid out by formation, the open pairs that fly near each other
+//! (two drones a hop from the leader, two siblings) are mostly not linked, and the verdicts of
+//! fixed-leader rings and trees fell by 8–33 points for 17 gained on fixed-leader meshes.
+//! Distance alone cannot tell a mesh's silent links from a tree's near siblings; the mesh's
+//! second parents, which the timing does show, can.
 
 use std::collections::BTreeSet;
 
