@@ -411,8 +411,8 @@ fn rows(duration: f64) -> Vec<Row> {
 }
 
 /// The row of the runs, from the rows with a target, that are meshes no turn time can show.
-const SILENT_ROW: &str = "not identifiable: meshes of the rows above whose links beyond a \
-     spanning tree never carried a manoeuvre first (read as the tree they showed)";
+const SILENT_ROW: &str = "not identifiable: meshes (or mesh segments) of the rows above whose \
+     links beyond a spanning tree never carried a manoeuvre first (read as the tree they showed)";
 
 /// A run is listed (and kept) by `--keep-wrong` when its verdict score is below this: a wrong
 /// whole-flight verdict, or segments right for less than this share of a flight with a change.
@@ -444,29 +444,36 @@ struct Outcome {
 /// `edge_min_support`, 1.5 by default, to be kept).
 const VISIBLE_CARRIES: usize = 2;
 
-/// Whether `truth` is a mesh (for the whole flight) whose links that carried at least
-/// [`VISIBLE_CARRIES`] manoeuvres first are no more than a spanning tree's. Its other links
-/// joined drones that always heard of a manoeuvre by another way first: they are consistent
-/// with every turn time but never shown by one, so the flight reads as the tree it showed.
+/// Whether `truth` is a mesh whose links that carried at least [`VISIBLE_CARRIES`] manoeuvres
+/// first are no more than a spanning tree's, or, for a flight whose topology changes, has such a
+/// mesh segment (counting the turns made in it). Its other links joined drones that always
+/// heard of a manoeuvre by another way first: they are consistent with every turn time but
+/// never shown by one, so the flight, or the segment, reads as the tree it showed.
 fn silent_mesh(truth: &Truth) -> bool {
-    if truth.topology != Topology::Mesh || !truth.segments.is_empty() {
-        return false;
-    }
-    let mut carried: HashMap<(String, String), usize> = HashMap::new();
-    for turn in &truth.turns {
-        if let Some(parent) = &turn.parent {
-            *carried
-                .entry(Edge::new(parent.clone(), turn.drone.clone()).undirected())
-                .or_default() += 1;
+    let silent = |edges: &[Edge], from: f64, to: f64| {
+        let mut carried: HashMap<(String, String), usize> = HashMap::new();
+        for turn in truth.turns.iter().filter(|t| t.t >= from && t.t < to) {
+            if let Some(parent) = &turn.parent {
+                *carried
+                    .entry(Edge::new(parent.clone(), turn.drone.clone()).undirected())
+                    .or_default() += 1;
+            }
         }
+        let drones: HashSet<&str> = edges
+            .iter()
+            .flat_map(|e| [e.0.as_str(), e.1.as_str()])
+            .collect();
+        let visible = carried.values().filter(|&&c| c >= VISIBLE_CARRIES).count();
+        visible < drones.len()
+    };
+    if truth.segments.is_empty() {
+        return truth.topology == Topology::Mesh
+            && silent(&truth.edges, f64::NEG_INFINITY, f64::INFINITY);
     }
-    let drones: HashSet<&str> = truth
-        .edges
+    truth
+        .segments
         .iter()
-        .flat_map(|e| [e.0.as_str(), e.1.as_str()])
-        .collect();
-    let visible = carried.values().filter(|&&c| c >= VISIBLE_CARRIES).count();
-    visible < drones.len()
+        .any(|seg| seg.topology == Topology::Mesh && silent(&seg.edges, seg.start_s, seg.end_s))
 }
 
 fn run_one(cfg: &SimConfig, params: &Params, keep: Option<&Path>) -> anyhow::Result<Outcome> {
@@ -1084,5 +1091,23 @@ mod tests {
             TopologySpec::Ring,
             InitiatorSpec::Central
         )));
+        // A ring that becomes such a mesh: its second half cannot be told from a star.
+        let change = |initiator: InitiatorSpec| {
+            let cfg = SimConfig {
+                topology: TopologySpec::Ring,
+                initiator,
+                duration_s: 240.0,
+                rate_hz: 10.0,
+                seed: 3,
+                change: Some(TopologyChange {
+                    at_s: 120.0,
+                    to: TopologySpec::Mesh,
+                }),
+                ..SimConfig::default()
+            };
+            simulate(&cfg).unwrap().truth
+        };
+        assert!(silent_mesh(&change(InitiatorSpec::Central)));
+        assert!(!silent_mesh(&change(InitiatorSpec::Random)));
     }
 }
