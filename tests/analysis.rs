@@ -908,3 +908,25 @@ fn a_meshs_links_at_one_hop_from_a_fixed_leader_are_inferred_from_where_the_dron
         r.graph.edges
     );
 }
+
+#[test]
+fn hops_that_vary_widely_are_learned_whole_and_a_star_stays_a_star() {
+    // Per-hop delays anywhere in 0.4–1.6 s: the first hop after the hub is short, and a window
+    // learned from it alone stops near 1 s, handing the late leaves to siblings (a mesh). The
+    // wider start explains the flight better with fewer links, and is kept.
+    for seed in [1, 3, 10, 11] {
+        let cfg = SimConfig {
+            delay: DelaySpec::uniform(1.0, 0.6),
+            ..flight(TopologySpec::Star, 9, seed)
+        };
+        let (r, ev) = check(&cfg);
+        assert_eq!(
+            r.verdict.topology,
+            Topology::Star,
+            "seed {seed}: {:?}",
+            r.verdict
+        );
+        assert!(ev.edges.precision >= 0.99, "seed {seed}: {:?}", ev.edges);
+        assert!(r.delay.max_s >= 1.4, "seed {seed}: {:?}", r.delay);
+    }
+}

@@ -13,7 +13,8 @@ use crate::cascade::{Cascades, ring_closure, sigmoid};
 use crate::classify::{Verdict, classify};
 use crate::episodes::{Episode, episodes_from_turns};
 use crate::graph::{
-    CARRIED, CommGraph, GraphEdge, Positions, graph_from_episodes, narrowed_hidden,
+    CARRIED, CommGraph, GraphEdge, Positions, START_HI, graph_from_episodes, graph_with_start,
+    narrowed_hidden,
 };
 use crate::metrics::{Undirected, metrics_from_graph};
 use crate::params::Params;
@@ -261,6 +262,35 @@ pub fn analyze(
             (graph, verdict)
         };
     step(Stage::Classify)?;
+    step(Stage::Segments)?;
+    let segments = segments(
+        &episodes, &graph, &verdict, &drones, &positions, params, t0, t1, cancel,
+    )
+    .map_err(stopped(Stage::Segments))?;
+    // A flight without a change may be explained better from a wider first delay window.
+    let (graph, verdict, segments) = match segments.as_slice() {
+        [one] if useful_episodes(&episodes) >= FEW_EPISODES => {
+            match with_wider_window(&episodes, &drones, &positions, params, cancel, &graph)
+                .map_err(stopped(Stage::Segments))?
+            {
+                Some((g, v)) => {
+                    let seg = SegmentReport {
+                        topology: v.topology,
+                        confidence: v.confidence,
+                        edges: g
+                            .edges
+                            .iter()
+                            .map(|e| Edge::new(e.source.clone(), e.target.clone()))
+                            .collect(),
+                        ..one.clone()
+                    };
+                    (g, v, vec![seg])
+                }
+                None => (graph, verdict, segments),
+            }
+        }
+        _ => (graph, verdict, segments),
+    };
     let undirected: Vec<(String, String)> = graph
         .edges
         .iter()
@@ -268,15 +298,10 @@ pub fn analyze(
         .collect();
     let metrics = metrics_from_graph(&graph.nodes, &undirected);
     let (pattern, roles) = pattern_and_roles(&episodes, &graph);
-    step(Stage::Segments)?;
     let mut notes = notes_on(&episodes, &turns, &graph, params);
     if verdict.topology == Topology::Unknown {
         notes.push(why_unknown(&turns, &episodes, &graph, &verdict, params));
     }
-    let segments = segments(
-        &episodes, &graph, &verdict, &drones, &positions, params, t0, t1, cancel,
-    )
-    .map_err(stopped(Stage::Segments))?;
 
     Ok(Report {
         schema: SCHEMA,
@@ -518,13 +543,82 @@ pub fn infer(
     params: &Params,
     cancel: Cancel<'_>,
 ) -> Result<(CommGraph, Verdict), Cancelled> {
-    let mut graph = graph_from_episodes(episodes, drones, positions, params, cancel)?;
+    infer_from(episodes, drones, positions, params, cancel, START_HI)
+}
+
+/// [`infer`] with the first delay window reaching `start_hi` first-hop delays.
+fn infer_from(
+    episodes: &[Episode],
+    drones: &[String],
+    positions: &Positions<'_>,
+    params: &Params,
+    cancel: Cancel<'_>,
+    start_hi: f64,
+) -> Result<(CommGraph, Verdict), Cancelled> {
+    let mut graph = graph_with_start(episodes, drones, positions, params, cancel, start_hi)?;
     weigh_links(&mut graph, episodes, positions, params, cancel)?;
     let verdict = verdict_of(&graph, episodes, params);
     if verdict.topology == Topology::Mesh {
         add_silent_mesh_links(&mut graph, episodes, positions);
     }
     Ok((graph, verdict))
+}
+
+/// The long end of the wider first delay window tried on a flight without a change, in
+/// first-hop delays.
+const WIDE_START_HI: f64 = 2.0;
+/// Share of the drones' lags from their likeliest parents past the learned window's end above
+/// which the wider window is tried (`CommGraph::lags_past_window`). Under the law learned about
+/// 8 % of a usual parent's lags lie past the fitted long end and few of those two blurs past it.
+const LAGS_PAST_WINDOW: f64 = 0.05;
+
+/// The flight inferred again from a wider first delay window, when that explains it better.
+///
+/// The window starts from the initiator's first hop, and the attribution only widens it with
+/// lags it already gives to a drone's usual parent. Where hops vary widely (±60 %), the first
+/// hop is short, the long hops go to siblings that turned a moment earlier, and the window
+/// never grows to them: a star reads as a mesh. So the flight is inferred a second time from a
+/// window twice the first hop long, and that graph is kept when its cascade log-posterior,
+/// each under its own delay law, is higher and it needs no more links (a wider law that
+/// explains the turns better with more links is fitting two hops as one). Only for a flight
+/// without a change of topology: over a change, one graph explains both halves better with a
+/// wide law, however wrong it is for each.
+fn with_wider_window(
+    episodes: &[Episode],
+    drones: &[String],
+    positions: &Positions<'_>,
+    params: &Params,
+    cancel: Cancel<'_>,
+    graph: &CommGraph,
+) -> Result<Option<(CommGraph, Verdict)>, Cancelled> {
+    if params.delay_s > 0.0 || graph.lags_past_window < LAGS_PAST_WINDOW {
+        return Ok(None);
+    }
+    let (other, verdict) = infer_from(episodes, drones, positions, params, cancel, WIDE_START_HI)?;
+    if other.model == graph.model {
+        return Ok(None);
+    }
+    // Over the links the cascade weighed: those inferred from distance afterwards are no part
+    // of the likelihood.
+    let score = |g: &CommGraph| {
+        let index = node_index(g);
+        let weighed: Vec<(usize, usize)> = g
+            .edges
+            .iter()
+            .filter(|e| !e.basis.starts_with(SILENT_BASIS))
+            .filter_map(|e| {
+                Some((
+                    *index.get(e.source.as_str())?,
+                    *index.get(e.target.as_str())?,
+                ))
+            })
+            .collect();
+        let mut cascades = Cascades::new(episodes, &g.nodes, g.model);
+        cascades.impute_missed(&weighed);
+        (cascades.log_posterior(&weighed), weighed.len())
+    };
+    let ((narrow, narrow_links), (wide, wide_links)) = (score(graph), score(&other));
+    Ok((wide > narrow && wide_links <= narrow_links).then_some((other, verdict)))
 }
 
 /// The `basis` prefix of a mesh's link between drones at the same hop from a fixed leader.

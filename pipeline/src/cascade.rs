@@ -372,6 +372,26 @@ impl Cascades {
         (self.unseen * total_ln_s.exp() + first).max(1e-300).ln()
     }
 
+    /// The log-posterior of the graph `links`, up to a constant: every turn's `ln L_v`, and
+    /// the prior's log-odds for each link.
+    pub(crate) fn log_posterior(&self, links: &[(usize, usize)]) -> f64 {
+        let mut adj: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); self.n];
+        for &(a, b) in links {
+            if a != b && a < self.n && b < self.n {
+                adj[a].insert(b);
+                adj[b].insert(a);
+            }
+        }
+        let count = adj.iter().map(BTreeSet::len).sum::<usize>() / 2;
+        let mut total = count as f64 * self.link_log_odds();
+        for e in 0..self.episodes.len() {
+            for (v, nb) in adj.iter().enumerate() {
+                total += self.node_ll(e, v, nb, None, None);
+            }
+        }
+        total
+    }
+
     /// The change of the log-likelihood if link `a`–`b` is toggled in `adj`.
     /// Every episode in which both turned counts: one where they turned far apart is survival
     /// evidence against the link.

@@ -31,6 +31,10 @@
 //!    may widen its long end, so that a window too narrow can grow even though its own
 //!    attributions give the long hops to wrong parents. `em_iterations` rounds in all.
 //!
+//! The first window reaches 1.5 first hops ([`graph_from_episodes`]); `analysis` may infer a
+//! flight again from one reaching 2 ([`graph_with_start`]) when the lags of the drones from
+//! their likeliest parents reach past the learned window (`CommGraph::lags_past_window`).
+//!
 //! A link's *usage* is the number of episodes in which it was the most likely carrier of a
 //! turn (either direction) divided by the number of episodes in which both of its drones
 //! turned. A link is kept when its usage is
@@ -249,6 +253,10 @@ pub struct CommGraph {
     pub ring_closure: Option<f64>,
     /// Per episode, per turn: each candidate parent (index in the episode) and its posterior.
     pub(crate) posteriors: Vec<Vec<Vec<(usize, f64)>>>,
+    /// Share of each drone's lags from its likeliest parent (up to 1.5 times the window's end)
+    /// that lie more than two blurs past the window's end: near zero when the learned delay
+    /// law holds, large when the window stopped short of the longest hops.
+    pub(crate) lags_past_window: f64,
 }
 
 /// The delay window is fitted to this quantile of the attributed lags at each end: near the
@@ -326,6 +334,21 @@ pub fn graph_from_episodes(
     params: &Params,
     cancel: Cancel<'_>,
 ) -> Result<CommGraph, Cancelled> {
+    graph_with_start(episodes, drones, positions, params, cancel, START_HI)
+}
+
+/// The long end of the first delay window, in first-hop delays (its short end is half of one).
+pub(crate) const START_HI: f64 = 1.5;
+
+/// [`graph_from_episodes`] with the first delay window reaching `start_hi` first-hop delays.
+pub(crate) fn graph_with_start(
+    episodes: &[Episode],
+    drones: &[String],
+    positions: &Positions<'_>,
+    params: &Params,
+    cancel: Cancel<'_>,
+    start_hi: f64,
+) -> Result<CommGraph, Cancelled> {
     let mut nodes: Vec<String> = drones.to_vec();
     nodes.sort_by(|a, b| cmp_labels(a, b));
     let index: HashMap<&str, usize> = nodes
@@ -397,7 +420,7 @@ pub fn graph_from_episodes(
     } else {
         DelayModel {
             lo: 0.5 * mu0,
-            hi: 1.5 * mu0,
+            hi: start_hi * mu0,
             blur: params.min_delay_sd_s.max(0.15 * mu0),
         }
     };
@@ -408,6 +431,7 @@ pub fn graph_from_episodes(
     // Per episode, per turn: (candidate index in the episode, posterior).
     let mut posteriors: Vec<Vec<Vec<(usize, f64)>>> = Vec::new();
     let mut null_posterior: Vec<Vec<f64>> = Vec::new();
+    let mut lags_past_window = 0.0;
     for round in 0..params.em_iterations.max(1) {
         cancel.check()?;
         let null = model.unseen();
@@ -453,11 +477,29 @@ pub fn graph_from_episodes(
         // 1 − q quantiles sit q of the width inside its ends.
         if !fixed && round + 1 < params.em_iterations.max(1) {
             lags.retain(|&(_, w)| w >= 0.5);
-            let mut usual = usual_parent_lags(episodes, &ids, &theta, &prior, n, model.hi);
+            let mut usual = usual_parent_lags(
+                episodes,
+                &ids,
+                &theta,
+                &prior,
+                n,
+                model.hi,
+                USUAL_PARENT_SHARE,
+            );
             if let Some(m) = fit_window(&mut lags, &mut usual, params.min_delay_sd_s) {
                 model = m;
                 measured = true;
             }
+        }
+        if round + 1 == params.em_iterations.max(1) {
+            // Each drone's lags from its likeliest parent, whatever its share: under the law
+            // learned, hardly any reach past the window's end.
+            let from_top = usual_parent_lags(episodes, &ids, &theta, &prior, n, model.hi, 0.0);
+            let past = from_top
+                .iter()
+                .filter(|l| l.0 > model.hi + 2.0 * model.blur)
+                .count();
+            lags_past_window = past as f64 / from_top.len().max(1) as f64;
         }
     }
 
@@ -566,6 +608,7 @@ pub fn graph_from_episodes(
         notes: Vec::new(),
         ring_closure: None,
         posteriors,
+        lags_past_window,
     })
 }
 
@@ -769,6 +812,7 @@ fn usual_parent_lags(
     prior: &ParentPrior,
     n: usize,
     window_end: f64,
+    share: f64,
 ) -> Vec<(f64, f64)> {
     let cell = |p: usize, c: usize| p * n + c;
     let usual: Vec<Option<usize>> = (0..n)
@@ -780,7 +824,7 @@ fn usual_parent_lags(
             (0..n)
                 .filter(|&p| p != c && prior.near_count[cell(p, c)] > 0.0)
                 .max_by(|&a, &b| theta[cell(a, c)].total_cmp(&theta[cell(b, c)]))
-                .filter(|&p| theta[cell(p, c)] >= USUAL_PARENT_SHARE * total)
+                .filter(|&p| theta[cell(p, c)] >= share * total)
         })
         .collect();
     let mut lags = Vec::new();
