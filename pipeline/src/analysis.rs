@@ -9,7 +9,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::AtomicBool;
 
 use crate::cancel::{Cancel, Cancelled};
-use crate::cascade::{Cascades, ring_closure, sigmoid};
+use crate::cascade::{Cascades, adjacency, ring_closure, sigmoid};
 use crate::classify::{Verdict, classify};
 use crate::episodes::{Episode, episodes_from_turns};
 use crate::graph::{
@@ -277,11 +277,7 @@ pub fn analyze(
                     let seg = SegmentReport {
                         topology: v.topology,
                         confidence: v.confidence,
-                        edges: g
-                            .edges
-                            .iter()
-                            .map(|e| Edge::new(e.source.clone(), e.target.clone()))
-                            .collect(),
+                        edges: edges_of(&g),
                         ..one.clone()
                     };
                     (g, v, vec![seg])
@@ -422,7 +418,11 @@ fn single_initiator(episodes: &[Episode]) -> Option<String> {
 /// between levels one apart carries about half of them (it races the other parent), and one
 /// across two levels or more would always be first. So where every level holds one drone (a
 /// chain led from its end) no link can be hiding, and the verdict is not discounted.
-fn leader_hiding_links(episodes: &[Episode], graph: &CommGraph) -> Option<String> {
+/// Returns the drone and every drone's hops from it over the links (indices of `graph.nodes`).
+fn leader_hiding_links(
+    episodes: &[Episode],
+    graph: &CommGraph,
+) -> Option<(String, Vec<Option<usize>>)> {
     let who = single_initiator(episodes)?;
     let links: Vec<(String, String)> = graph
         .edges
@@ -435,7 +435,7 @@ fn leader_hiding_links(episodes: &[Episode], graph: &CommGraph) -> Option<String
     let n = hops.len();
     let hiding = hops.contains(&None)
         || (0..n).any(|a| (a + 1..n).any(|b| hops[a] == hops[b] && !g.linked(a, b)));
-    hiding.then_some(who)
+    hiding.then_some((who, hops))
 }
 
 /// Plain-language caveats about what this flight can and cannot show.
@@ -459,7 +459,7 @@ fn notes_on(
             "only {useful} manoeuvres with more than one drone turning: too few to be sure of the graph"
         ));
     }
-    if let Some(who) = leader_hiding_links(episodes, graph) {
+    if let Some((who, _)) = leader_hiding_links(episodes, graph) {
         notes.push(format!(
             "every manoeuvre started at drone {who}: links that never carried a manoeuvre first cannot be seen, so a mesh may look like a tree (confidence of star, tree and line lowered)"
         ));
@@ -601,18 +601,7 @@ fn with_wider_window(
     // Over the links the cascade weighed: those inferred from distance afterwards are no part
     // of the likelihood.
     let score = |g: &CommGraph| {
-        let index = node_index(g);
-        let weighed: Vec<(usize, usize)> = g
-            .edges
-            .iter()
-            .filter(|e| !e.basis.starts_with(SILENT_BASIS))
-            .filter_map(|e| {
-                Some((
-                    *index.get(e.source.as_str())?,
-                    *index.get(e.target.as_str())?,
-                ))
-            })
-            .collect();
+        let weighed = node_links_where(g, |e| !e.basis.starts_with(SILENT_BASIS));
         let mut cascades = Cascades::new(episodes, &g.nodes, g.model);
         cascades.impute_missed(&weighed);
         (cascades.log_posterior(&weighed), weighed.len())
@@ -634,18 +623,10 @@ const SILENT_BASIS: &str = "inferred: same hop from the leader";
 /// a tree. Where links do not follow distance, the distance weighs nothing and no link is
 /// added. The verdict stays what the timing gave: these links follow from it.
 fn add_silent_mesh_links(graph: &mut CommGraph, episodes: &[Episode], positions: &Positions<'_>) {
-    let Some(who) = leader_hiding_links(episodes, graph) else {
+    let Some((who, hops)) = leader_hiding_links(episodes, graph) else {
         return;
     };
     let links = node_links(graph);
-    let named: Vec<(String, String)> = links
-        .iter()
-        .map(|&(a, b)| (graph.nodes[a].clone(), graph.nodes[b].clone()))
-        .collect();
-    let g = Undirected::new(&graph.nodes, &named);
-    let Some(hops) = g.index_of(&who).map(|w| g.hops_from(w)) else {
-        return;
-    };
     let mut cascades = Cascades::new(episodes, &graph.nodes, graph.model);
     if cascades.len() == 0 {
         return;
@@ -656,11 +637,7 @@ fn add_silent_mesh_links(graph: &mut CommGraph, episodes: &[Episode], positions:
         return;
     };
     let n = graph.nodes.len();
-    let mut adj: Vec<std::collections::BTreeSet<usize>> = vec![Default::default(); n];
-    for &(a, b) in &links {
-        adj[a].insert(b);
-        adj[b].insert(a);
-    }
+    let adj = adjacency(n, &links);
     // The open pairs, each with its log likelihood ratio of a link from where it flies (and
     // what the timing says against one).
     let mut open = Vec::new();
@@ -715,6 +692,15 @@ fn add_silent_mesh_links(graph: &mut CommGraph, episodes: &[Episode], positions:
     }
 }
 
+/// The graph's links as topology edges, leader first.
+fn edges_of(graph: &CommGraph) -> Vec<Edge> {
+    graph
+        .edges
+        .iter()
+        .map(|e| Edge::new(e.source.clone(), e.target.clone()))
+        .collect()
+}
+
 /// Each node's index in the graph.
 fn node_index(graph: &CommGraph) -> HashMap<&str, usize> {
     graph
@@ -727,10 +713,16 @@ fn node_index(graph: &CommGraph) -> HashMap<&str, usize> {
 
 /// The graph's links as pairs of indices into its nodes.
 fn node_links(graph: &CommGraph) -> Vec<(usize, usize)> {
+    node_links_where(graph, |_| true)
+}
+
+/// The graph's links that `keep` accepts, as pairs of indices into its nodes.
+fn node_links_where(graph: &CommGraph, keep: impl Fn(&GraphEdge) -> bool) -> Vec<(usize, usize)> {
     let index = node_index(graph);
     graph
         .edges
         .iter()
+        .filter(|e| keep(e))
         .filter_map(|e| {
             Some((
                 *index.get(e.source.as_str())?,
@@ -1056,12 +1048,6 @@ fn segments(
     t1: f64,
     cancel: Cancel<'_>,
 ) -> Result<Vec<SegmentReport>, Cancelled> {
-    let edges_of = |g: &CommGraph| -> Vec<Edge> {
-        g.edges
-            .iter()
-            .map(|e| Edge::new(e.source.clone(), e.target.clone()))
-            .collect()
-    };
     // Every final segment was inferred as one side of a split during the search: keep them.
     // A cancelled split reads `unknown`; the search then ends at the next look at the flag.
     let mut inferred: HashMap<(usize, usize), (CommGraph, Verdict)> = HashMap::new();

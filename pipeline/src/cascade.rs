@@ -375,13 +375,7 @@ impl Cascades {
     /// The log-posterior of the graph `links`, up to a constant: every turn's `ln L_v`, and
     /// the prior's log-odds for each link.
     pub(crate) fn log_posterior(&self, links: &[(usize, usize)]) -> f64 {
-        let mut adj: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); self.n];
-        for &(a, b) in links {
-            if a != b && a < self.n && b < self.n {
-                adj[a].insert(b);
-                adj[b].insert(a);
-            }
-        }
+        let adj = adjacency(self.n, links);
         let count = adj.iter().map(BTreeSet::len).sum::<usize>() / 2;
         let mut total = count as f64 * self.link_log_odds();
         for e in 0..self.episodes.len() {
@@ -455,13 +449,7 @@ impl Cascades {
     ) -> Result<Vec<WeighedLink>, Cancelled> {
         let n = self.n;
         let odds = self.link_log_odds();
-        let mut adj: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); n];
-        for &(a, b) in start {
-            if a != b && a < n && b < n {
-                adj[a].insert(b);
-                adj[b].insert(a);
-            }
-        }
+        let mut adj = adjacency(n, start);
         let mut candidates: Vec<(usize, usize)> = start
             .iter()
             .chain(extra)
@@ -538,6 +526,19 @@ pub(crate) struct Lead {
 /// A link and its posterior probability given the others.
 pub(crate) type WeighedLink = ((usize, usize), f64);
 
+/// Each of `n` nodes' neighbours under the two-way `links` (self-links and nodes out of range
+/// left out).
+pub(crate) fn adjacency(n: usize, links: &[(usize, usize)]) -> Vec<BTreeSet<usize>> {
+    let mut adj: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); n];
+    for &(a, b) in links {
+        if a != b && a < n && b < n {
+            adj[a].insert(b);
+            adj[b].insert(a);
+        }
+    }
+    adj
+}
+
 pub(crate) fn sigmoid(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
 }
@@ -567,11 +568,7 @@ pub(crate) fn ring_closure(
     if n < 4 || links.len() != n - 1 {
         return None;
     }
-    let mut adj: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); n];
-    for &(a, b) in links {
-        adj[a].insert(b);
-        adj[b].insert(a);
-    }
+    let adj = adjacency(n, links);
     if adj.iter().any(|s| s.len() > 2 || s.is_empty()) {
         return None;
     }

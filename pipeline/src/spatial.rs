@@ -30,9 +30,7 @@
 //! Distance alone cannot tell a mesh's silent links from a tree's near siblings; the mesh's
 //! second parents, which the timing does show, can.
 
-use std::collections::BTreeSet;
-
-use crate::cascade::{Cascades, sigmoid};
+use crate::cascade::{Cascades, adjacency, sigmoid};
 use crate::episodes::Episode;
 use crate::graph::{Positions, dist};
 
@@ -58,11 +56,7 @@ pub(crate) fn distance_prior(
     distances: &[Vec<Option<f64>>],
 ) -> Option<DistancePrior> {
     let n = distances.len();
-    let mut adj: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); n];
-    for &(a, b) in links {
-        adj[a].insert(b);
-        adj[b].insert(a);
-    }
+    let adj = adjacency(n, links);
     let mut labelled = Vec::new();
     for (a, row) in distances.iter().enumerate() {
         for (b, d) in row.iter().enumerate().skip(a + 1) {
