@@ -11,7 +11,9 @@ use swarmtopo_pipeline::clip::{Clip, ClipError, ClipLimits, clip_from_archive};
 use swarmtopo_pipeline::evaluate::{evaluate, identity_map, score_tracking};
 use swarmtopo_pipeline::smooth::{Boundary, Ccma, Kernel, ccma};
 use swarmtopo_pipeline::track::{TrackerStats, track_detections};
-use swarmtopo_pipeline::tracks::{ParseLimits, TrackParseError, parse_tracks, tracks_to_csv};
+use swarmtopo_pipeline::tracks::{
+    ParseLimits, RowWriter, TrackFormat, TrackParseError, parse_tracks, tracks_to_csv,
+};
 use swarmtopo_pipeline::vision::DetectorKind;
 use swarmtopo_pipeline::{Params, Report, TrackInput, Tracks, Truth, analyze};
 
@@ -274,7 +276,7 @@ pub const TRACKING_MATCH_M: f64 = 0.5;
 /// # Errors
 /// An unreadable file, a malformed one (with the line and field), or a stereo archive.
 pub fn read_tracks(path: &Path, params: &Params) -> anyhow::Result<(Tracks, Option<TrackerStats>)> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let bytes = crate::mapped::read(path).with_context(|| format!("reading {}", path.display()))?;
     tracks_from_bytes(&bytes, params).with_context(|| path.display().to_string())
 }
 
@@ -330,8 +332,8 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let bytes =
-        std::fs::read(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
+    let bytes = crate::mapped::read(&args.input)
+        .with_context(|| format!("reading {}", args.input.display()))?;
     let mut bar = ProgressBar::new();
     let result = report_from_bytes(
         &bytes,
@@ -541,19 +543,15 @@ pub fn run_smooth(args: &SmoothArgs) -> anyhow::Result<()> {
         correction: !args.no_correction,
     };
     let (tracks, _) = read_tracks(&args.input, &Params::default())?;
-    let mut out = String::from("t,id,x,y,z\n");
+    let mut out = RowWriter::new(TrackFormat::Csv, true);
     for track in &tracks.tracks {
         let pts: Vec<[f64; 3]> = track.points.iter().map(|p| [p.x, p.y, p.z]).collect();
         let smoothed = ccma(&pts, &p).with_context(|| format!("drone {}", track.id))?;
         let skip = (track.points.len() - smoothed.len()) / 2;
         for (q, src) in smoothed.iter().zip(&track.points[skip..]) {
-            let _ = writeln!(
-                out,
-                "{:.6},{},{:.4},{:.4},{:.4}",
-                src.t, track.id, q[0], q[1], q[2]
-            );
+            out.row(src.t, &track.id, *q);
         }
     }
-    print!("{out}");
+    print!("{}", out.finish());
     Ok(())
 }

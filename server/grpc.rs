@@ -13,7 +13,7 @@ use axum::body::Bytes;
 use futures_util::Stream;
 use serde_json::Value;
 use swarmtopo_pipeline::topology::cmp_labels;
-use swarmtopo_pipeline::tracks::{Track, TrackPoint as Point};
+use swarmtopo_pipeline::tracks::{RowWriter, Track, TrackFormat, TrackPoint as Point};
 use swarmtopo_pipeline::{Params, Tracks, analyze};
 use tokio::sync::{Semaphore, mpsc};
 use tokio_stream::wrappers::ReceiverStream;
@@ -233,25 +233,23 @@ fn check_point(index: usize, p: Pt<'_>, labeled: &mut Option<bool>) -> Result<()
 /// shortest form that reads back to the same `f64`, so the recording holds exactly the points
 /// sent.
 struct CsvRecording {
-    csv: Vec<u8>,
+    csv: RowWriter,
     points: usize,
     labeled: Option<bool>,
     drones: std::collections::HashMap<String, usize>,
     /// Per drone: its times with their point index, and whether they came in increasing order
     /// (then no two can be equal; otherwise they are checked at the end).
     times: Vec<(Vec<(f64, usize)>, bool)>,
-    number: ryu::Buffer,
 }
 
 impl Default for CsvRecording {
     fn default() -> CsvRecording {
         CsvRecording {
-            csv: b"t,id,x,y,z\n".to_vec(),
+            csv: RowWriter::new(TrackFormat::Csv, true),
             points: 0,
             labeled: None,
             drones: std::collections::HashMap::new(),
             times: Vec::new(),
-            number: ryu::Buffer::new(),
         }
     }
 }
@@ -275,23 +273,7 @@ impl CsvRecording {
             }
             times.push((p.t, index));
         }
-        self.csv
-            .extend_from_slice(self.number.format_finite(p.t).as_bytes());
-        self.csv.push(b',');
-        if p.id.contains([',', '"']) {
-            self.csv.push(b'"');
-            self.csv
-                .extend_from_slice(p.id.replace('"', "\"\"").as_bytes());
-            self.csv.push(b'"');
-        } else {
-            self.csv.extend_from_slice(p.id.as_bytes());
-        }
-        for v in [p.x, p.y, p.z] {
-            self.csv.push(b',');
-            self.csv
-                .extend_from_slice(self.number.format_finite(v).as_bytes());
-        }
-        self.csv.push(b'\n');
+        self.csv.row(p.t, p.id, [p.x, p.y, p.z]);
         self.points += 1;
         Ok(())
     }
@@ -352,7 +334,7 @@ impl ChunkIngest {
             return Err(invalid("the stream carried no points".to_string()));
         }
         self.recording.check_times()?;
-        Ok(self.recording.csv)
+        Ok(self.recording.csv.finish().into_bytes())
     }
 }
 

@@ -14,6 +14,7 @@ pub mod error;
 pub mod experiments;
 pub mod grpc;
 pub mod http;
+pub mod mapped;
 pub mod metrics;
 pub mod model;
 pub mod serve;

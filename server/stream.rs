@@ -163,6 +163,11 @@ pub fn column_chunks(points: &[pb::TrackPoint], per: usize) -> Vec<pb::TrackChun
         .collect()
 }
 
+/// The points a stream message carries, as points and in columns.
+pub fn points_in(chunk: &pb::TrackChunk) -> usize {
+    chunk.points.len() + chunk.columns.as_ref().map_or(0, |c| c.t.len())
+}
+
 /// The points as stream messages; the first carries the settings.
 fn chunks_of(
     args: &StreamArgs,
@@ -220,7 +225,7 @@ async fn submit(
     mut client: Client,
     chunks: Vec<pb::TrackChunk>,
 ) -> anyhow::Result<()> {
-    let points: usize = chunks.iter().map(|c| c.points.len()).sum();
+    let points: usize = chunks.iter().map(points_in).sum();
     let started = Instant::now();
     let job = client
         .submit_tracks(tokio_stream::iter(chunks))

@@ -237,7 +237,7 @@ pub async fn store_upload(
     }
     let path = upload.path.clone();
     let checked = tokio::task::spawn_blocking(move || -> Result<Format, ApiError> {
-        let bytes = std::fs::read(&path)
+        let bytes = crate::mapped::read(&path)
             .map_err(|e| ApiError::Internal(format!("{}: {e}", path.display())))?;
         let sniffed = Format::sniff(&bytes[..bytes.len().min(512)]);
         let format = match declared {

@@ -557,6 +557,56 @@ fn smooth_writes_each_drones_points_in_time_order() {
 }
 
 #[test]
+fn smooth_prints_the_filter_exactly_for_every_kernel_and_mode() {
+    use swarmtopo_pipeline::smooth::{Boundary, Ccma, Kernel, ccma};
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sim");
+    simulate_ok(&dir, &["--drones", "3", "--duration", "20"]);
+    let tracks = dir.join("tracks.csv");
+    let input = labeled_file(&tracks);
+    for kernel in ["uniform", "pascal", "hanning", "normal"] {
+        for mode in ["none", "padding", "wrapping", "fill_boundary"] {
+            let o = swarmtopo(&[
+                "smooth",
+                tracks.to_str().unwrap(),
+                "--kernel",
+                kernel,
+                "--mode",
+                mode,
+                "--w-ma",
+                "4",
+                "--w-cc",
+                "3",
+            ]);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            let TrackInput::Labeled(out) = parse_tracks(&o.stdout, ParseLimits::default()).unwrap()
+            else {
+                panic!("smooth writes ids")
+            };
+            let p = Ccma {
+                w_ma: 4,
+                w_cc: 3,
+                kernel_ma: kernel.parse::<Kernel>().unwrap(),
+                kernel_cc: kernel.parse::<Kernel>().unwrap(),
+                boundary: mode.parse::<Boundary>().unwrap(),
+                correction: true,
+            };
+            for (track, written) in input.tracks.iter().zip(&out.tracks) {
+                let pts: Vec<[f64; 3]> = track.points.iter().map(|q| [q.x, q.y, q.z]).collect();
+                let want = ccma(&pts, &p).unwrap();
+                assert_eq!(written.points.len(), want.len(), "{kernel} {mode}");
+                for (got, want) in written.points.iter().zip(&want) {
+                    let err = [got.x - want[0], got.y - want[1], got.z - want[2]]
+                        .iter()
+                        .fold(0.0f64, |m, d| m.max(d.abs()));
+                    assert!(err <= 1e-9, "{kernel} {mode}: off by {err}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
 fn experiments_print_the_table_and_keep_the_wrong_runs() {
     let tmp = tempfile::tempdir().unwrap();
     let keep = tmp.path().join("wrong");

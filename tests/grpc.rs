@@ -214,6 +214,9 @@ async fn a_streamed_swarm_gives_the_report_analyze_gives() {
     let (stdout, stderr) = swarmtopo_ok(&args).await;
     assert_eq!(stdout, report.report_json);
     assert!(stderr.contains("succeeded"));
+    // Every point is counted, those sent in columns too.
+    let sent = format!("streamed {} points", points(&tracks).len());
+    assert!(stderr.contains(&sent), "{stderr}");
     server.stop().await;
 }
 

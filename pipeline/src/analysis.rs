@@ -229,11 +229,8 @@ pub fn analyze(
 
     step(Stage::Resample)?;
     let dt = 1.0 / params.resample_hz;
-    let resampled: Vec<Resampled> = tracks
-        .tracks
-        .iter()
-        .map(|t| resample(t, dt, params.max_gap_s))
-        .collect();
+    let resampled: Vec<Resampled> =
+        crate::par::map(&tracks.tracks, |t| resample(t, dt, params.max_gap_s));
     check_segments(&resampled, params)?;
     step(Stage::Smooth)?;
     let smoothed = if params.smooth {

@@ -551,10 +551,31 @@ impl ClipFrame {
         } else {
             (&self.left_entry, &self.left)
         };
+        if data.starts_with(&[0xFF, 0xD8]) {
+            return jpeg_luma(data).map_err(|e| image_error(entry, e));
+        }
         image::load_from_memory(data)
             .map(|i| i.into_luma8())
             .map_err(|e| image_error(entry, e.to_string()))
     }
+}
+
+/// A JPEG's luma plane alone: a colour image's chroma is never decoded, upsampled or
+/// converted (the front end uses only brightness). A gray JPEG decodes as it is.
+fn jpeg_luma(data: &[u8]) -> Result<image::GrayImage, String> {
+    use zune_jpeg::zune_core::{
+        bytestream::ZCursor, colorspace::ColorSpace, options::DecoderOptions,
+    };
+    let options = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::Luma);
+    let mut decoder = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(data), options);
+    let pixels = decoder.decode().map_err(|e| format!("{e:?}"))?;
+    let (w, h) = decoder
+        .dimensions()
+        .ok_or("no image size in the JPEG header")?;
+    let size =
+        |v: usize| u32::try_from(v).map_err(|_| format!("a JPEG {w}×{h} pixels is too large"));
+    image::GrayImage::from_raw(size(w)?, size(h)?, pixels)
+        .ok_or_else(|| format!("a JPEG {w}×{h} decoded to the wrong number of pixels"))
 }
 
 #[cfg(test)]

@@ -272,6 +272,10 @@ const USUAL_PARENT_SHARE: f64 = 0.6;
 /// Rounds of the mixture-weight updates inside each round of the delay estimate.
 const INNER_ITERATIONS: usize = 60;
 
+/// Most (earlier turn, later turn) pairs, over all episodes, whose closeness is kept in a
+/// table (8 bytes each) rather than looked up again in every round.
+const CLOSENESS_TABLE_MAX: usize = 1 << 22;
+
 /// Looks up where a drone was at a time.
 pub struct Positions<'a> {
     tracks: HashMap<&'a str, &'a Resampled>,
@@ -383,14 +387,35 @@ pub(crate) fn graph_with_start(
     }
 
     let scale = spatial_length(episodes, &nodes, positions) * params.spatial_scale;
-    let spatial = |e: usize, k: usize, j: usize| -> f64 {
+    // How close the drone of turn k was to that of an earlier turn j when j turned.
+    let closeness = |ep: &Episode, k: usize, j: usize| -> f64 {
         if scale <= 0.0 {
             return 1.0;
         }
-        let (p, c) = (&episodes[e].turns[j], &episodes[e].turns[k]);
+        let (p, c) = (&ep.turns[j], &ep.turns[k]);
         let pp = positions.at(&p.drone, p.t).unwrap_or([p.x, p.y, p.z]);
         let cp = positions.at(&c.drone, p.t).unwrap_or([c.x, c.y, c.z]);
         1.0 / (1.0 + (dist(pp, cp) / scale).powi(2))
+    };
+    // Every round asks for the same pairs: where the table fits, they are looked up once.
+    let pairs: usize = episodes.iter().map(|ep| ep.turns.len().pow(2)).sum();
+    let table: Option<Vec<Vec<f64>>> = (pairs <= CLOSENESS_TABLE_MAX).then(|| {
+        crate::par::map(episodes, |ep| {
+            let m = ep.turns.len();
+            let mut row = vec![0.0; m * m];
+            for j in 0..m {
+                for k in j + 1..m {
+                    row[j * m + k] = closeness(ep, k, j);
+                }
+            }
+            row
+        })
+    });
+    let spatial = |e: usize, k: usize, j: usize| -> f64 {
+        match &table {
+            Some(t) => t[e][j * episodes[e].turns.len() + k],
+            None => closeness(&episodes[e], k, j),
+        }
     };
     // The widest uncertainty of a turn time in each episode bounds how far back to look.
     let spread: Vec<f64> = episodes
@@ -625,35 +650,32 @@ fn candidates_under(
     null: f64,
 ) -> Candidates {
     let reach = model.hi + 6.0 * model.blur;
-    episodes
-        .iter()
-        .enumerate()
-        .map(|(e, ep)| {
-            (0..ep.turns.len())
-                .map(|k| {
-                    let child = &ep.turns[k];
-                    let mut out = Vec::new();
-                    for j in (0..k).rev() {
-                        let parent = &ep.turns[j];
-                        if child.t - parent.t > reach + spread[e] {
-                            break;
-                        }
-                        if child.t_max() - parent.t_min() <= 0.0 {
-                            continue;
-                        }
-                        let d = model.pair_density(
-                            (child.t_min(), child.t_max()),
-                            (parent.t_min(), parent.t_max()),
-                        );
-                        if d > 1e-9 * null {
-                            out.push((j, d));
-                        }
+    let spread: Vec<(&Episode, f64)> = episodes.iter().zip(spread.iter().copied()).collect();
+    crate::par::map(&spread, |&(ep, spread)| {
+        (0..ep.turns.len())
+            .map(|k| {
+                let child = &ep.turns[k];
+                let mut out = Vec::new();
+                for j in (0..k).rev() {
+                    let parent = &ep.turns[j];
+                    if child.t - parent.t > reach + spread {
+                        break;
                     }
-                    out
-                })
-                .collect()
-        })
-        .collect()
+                    if child.t_max() - parent.t_min() <= 0.0 {
+                        continue;
+                    }
+                    let d = model.pair_density(
+                        (child.t_min(), child.t_max()),
+                        (parent.t_min(), parent.t_max()),
+                    );
+                    if d > 1e-9 * null {
+                        out.push((j, d));
+                    }
+                }
+                out
+            })
+            .collect()
+    })
 }
 
 /// The prior of every drone's parent distribution. The spatial prior enters as pseudo-episodes
@@ -1003,21 +1025,20 @@ pub(crate) fn narrowed_hidden(episodes: &[Episode], graph: &CommGraph) -> Option
 
 /// Median over turns of the distance from the turning drone to its nearest other drone.
 fn spatial_length(episodes: &[Episode], nodes: &[String], positions: &Positions<'_>) -> f64 {
-    let mut d: Vec<f64> = Vec::new();
-    for turn in episodes.iter().flat_map(|e| &e.turns) {
-        let Some(me) = positions.at(&turn.drone, turn.t) else {
-            continue;
-        };
+    let nearest = |turn: &crate::turns::TurnEvent| -> Option<f64> {
+        let me = positions.at(&turn.drone, turn.t)?;
         let nearest = nodes
             .iter()
             .filter(|n| **n != turn.drone)
             .filter_map(|n| positions.at(n, turn.t))
             .map(|p| dist(me, p))
             .fold(f64::INFINITY, f64::min);
-        if nearest.is_finite() {
-            d.push(nearest);
-        }
-    }
+        nearest.is_finite().then_some(nearest)
+    };
+    let mut d: Vec<f64> = crate::par::map(episodes, |e| {
+        e.turns.iter().filter_map(nearest).collect::<Vec<f64>>()
+    })
+    .concat();
     d.sort_by(f64::total_cmp);
     d.get(d.len() / 2).copied().unwrap_or(0.0)
 }

@@ -40,6 +40,7 @@ pub mod link;
 pub mod metrics;
 #[cfg(feature = "onnx")]
 pub mod onnx;
+mod par;
 pub mod params;
 pub mod report;
 pub mod resample;

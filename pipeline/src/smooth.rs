@@ -300,6 +300,27 @@ fn moving_average(points: &[P3], k: &[f64], cancel: Cancel<'_>) -> Result<Vec<P3
     Ok(out)
 }
 
+/// How much the moving average with kernel `k_ma` (half-width `w_ma`) shrinks a circle whose
+/// points are `2α` apart as seen from its centre: `k₀ + 2 Σ k_j cos(jα)`. The cosines come from
+/// the Chebyshev recurrence cos(jα) = 2 cos α cos((j−1)α) − cos((j−2)α): one cosine a point
+/// instead of `w_ma`, within a few ulps for kernels of this size.
+fn radius_ratio(k_ma: &[f64], w_ma: usize, alpha: f64) -> f64 {
+    let (c1, mut before, mut cos_j) = (alpha.cos(), 1.0, 1.0);
+    let mut r = k_ma[w_ma];
+    for j in 1..=w_ma {
+        (before, cos_j) = (
+            cos_j,
+            if j == 1 {
+                c1
+            } else {
+                2.0 * c1 * cos_j - before
+            },
+        );
+        r += 2.0 * k_ma[w_ma + j] * cos_j;
+    }
+    r
+}
+
 /// The full filter with boundary mode `none`: `n − 2(w_ma + w_cc + 1)` points (or `n − 2·w_ma`
 /// without the correction). `points` must be long enough.
 fn filter_none(
@@ -339,11 +360,7 @@ fn filter_none(
             kappa[i] = 2.0 * cn / (n1 * n2 * chord);
             binormal[i] = [c[0] / cn, c[1] / cn, c[2] / cn];
             let alpha = (kappa[i] * chord / 2.0).min(1.0).asin();
-            let mut r = k_ma[w_ma];
-            for k in 1..=w_ma {
-                r += 2.0 * k_ma[w_ma + k] * (k as f64 * alpha).cos();
-            }
-            ratio[i] = r.max(MIN_RADIUS_RATIO);
+            ratio[i] = radius_ratio(k_ma, w_ma, alpha).max(MIN_RADIUS_RATIO);
         }
     }
     let k_cc = &kernels.cc;
@@ -556,8 +573,7 @@ pub fn smooth_tracks(
     cc_s: f64,
     cancel: Cancel<'_>,
 ) -> Result<Vec<crate::resample::Resampled>, Cancelled> {
-    let mut out = Vec::with_capacity(tracks.len());
-    for tr in tracks {
+    crate::par::map(tracks, |tr| {
         let mut segments = Vec::with_capacity(tr.segments.len());
         for seg in &tr.segments {
             let p = segment_filter(seg.points.len(), seg.dt_s, ma_s, cc_s);
@@ -571,12 +587,13 @@ pub fn smooth_tracks(
                 ..seg.clone()
             });
         }
-        out.push(crate::resample::Resampled {
+        Ok(crate::resample::Resampled {
             id: tr.id.clone(),
             segments,
-        });
-    }
-    Ok(out)
+        })
+    })
+    .into_iter()
+    .collect()
 }
 
 #[cfg(test)]
@@ -679,6 +696,31 @@ mod tests {
         assert_eq!(a.len(), b.len(), "{a:?}");
         for (p, q) in a.iter().zip(b) {
             close(p, q);
+        }
+    }
+
+    #[test]
+    fn the_radius_ratio_recurrence_matches_a_cosine_per_term() {
+        for kind in [
+            Kernel::Uniform,
+            Kernel::Pascal,
+            Kernel::Hanning,
+            Kernel::Normal { rho: NORMAL_RHO },
+        ] {
+            for w in [1, 2, 5, 15, 40] {
+                let k = kernel(kind, 2 * w + 1);
+                for alpha in [0.0, 1e-6, 0.01, 0.3, 1.0, std::f64::consts::FRAC_PI_2] {
+                    let direct = k[w]
+                        + (1..=w)
+                            .map(|j| 2.0 * k[w + j] * (j as f64 * alpha).cos())
+                            .sum::<f64>();
+                    let r = radius_ratio(&k, w, alpha);
+                    assert!(
+                        (r - direct).abs() < 1e-13,
+                        "{kind:?} w {w} α {alpha}: {r} vs {direct}"
+                    );
+                }
+            }
         }
     }
 

@@ -9,12 +9,9 @@
 //!
 //! Every error names the line (1-based, as an editor shows it) and the field.
 
-use std::collections::BTreeMap;
-use std::fmt::Write as _;
-
 use serde::{Deserialize, Serialize};
 
-use crate::topology::cmp_labels;
+mod read;
 
 /// One observation: time (s) and position (m, world frame, z up).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -38,7 +35,7 @@ pub struct Track {
     pub points: Vec<TrackPoint>,
 }
 
-/// Labeled tracks: one [`Track`] per drone, sorted by label ([`cmp_labels`]).
+/// Labeled tracks: one [`Track`] per drone, sorted by label ([`cmp_labels`](crate::topology::cmp_labels)).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Tracks {
     /// One track per drone.
@@ -295,6 +292,33 @@ pub enum TrackParseError {
     },
 }
 
+impl TrackParseError {
+    /// The line the error names, if it names one.
+    pub fn line(&self) -> Option<usize> {
+        use TrackParseError as E;
+        match self {
+            E::MissingColumn { line, .. }
+            | E::FieldCount { line, .. }
+            | E::NotANumber { line, .. }
+            | E::NotFinite { line, .. }
+            | E::BadId { line, .. }
+            | E::DuplicateSample { line, .. }
+            | E::TooManyRows { line, .. }
+            | E::TooManyColumns { line, .. }
+            | E::TooManyDrones { line, .. }
+            | E::NotUtf8 { line }
+            | E::Csv { line, .. }
+            | E::Json { line, .. } => Some(*line),
+            E::MixedIds {
+                labeled_line,
+                unlabeled_line,
+            } => Some(*labeled_line.max(unlabeled_line)),
+            E::MissingHeader { .. } | E::DuplicateColumn { .. } => Some(1),
+            E::Empty | E::NoRows => None,
+        }
+    }
+}
+
 /// Parses a track stream, CSV or NDJSON as [`TrackFormat::sniff`] decides.
 ///
 /// # Errors
@@ -309,326 +333,142 @@ pub fn parse_tracks(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, Tra
 /// The required numeric columns, in the order they are reported.
 const NUMERIC: [&str; 4] = ["t", "x", "y", "z"];
 
-/// Parses CSV with a header row (section 3.1).
+/// Parses CSV with a header row: the column names (any order, any case), then one row per
+/// observation. Large inputs are read on every core.
 ///
 /// # Errors
 /// A [`TrackParseError`] naming the first line and field that is wrong.
 pub fn parse_csv(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, TrackParseError> {
-    let body = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
-    if body.iter().all(u8::is_ascii_whitespace) {
-        return Err(TrackParseError::Empty);
-    }
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(false)
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_reader(body);
-    let mut records = reader.byte_records();
-    let csv_error = |e: csv::Error| TrackParseError::Csv {
-        line: e.position().map_or(0, |p| p.line() as usize),
-        message: e.to_string(),
-    };
-    let header = match records.next() {
-        Some(r) => r.map_err(csv_error)?,
-        None => return Err(TrackParseError::Empty),
-    };
-    if header.len() > limits.max_columns {
-        return Err(TrackParseError::TooManyColumns {
-            line: 1,
-            found: header.len(),
-            limit: limits.max_columns,
-        });
-    }
-    let names: Vec<String> = header
-        .iter()
-        .map(|f| {
-            std::str::from_utf8(f)
-                .map(|s| s.trim().to_ascii_lowercase())
-                .map_err(|_| TrackParseError::NotUtf8 { line: 1 })
-        })
-        .collect::<Result<_, _>>()?;
-    if names.iter().all(|n| n.parse::<f64>().is_ok()) {
-        return Err(TrackParseError::MissingHeader {
-            found: listed(names.iter().map(String::as_str)),
-        });
-    }
-    let mut seen = std::collections::HashSet::with_capacity(names.len());
-    for n in &names {
-        if !n.is_empty() && !seen.insert(n.as_str()) {
-            return Err(TrackParseError::DuplicateColumn { column: shown(n) });
-        }
-    }
-    let column = |name: &str| names.iter().position(|n| n == name);
-    let mut numeric = [0usize; 4];
-    for (slot, name) in numeric.iter_mut().zip(NUMERIC) {
-        *slot = column(name).ok_or_else(|| TrackParseError::MissingColumn {
-            line: 1,
-            column: name,
-            found: listed(names.iter().map(String::as_str)),
-        })?;
-    }
-    let id_col = column("id");
-
-    let mut rows = RowCollector::new(limits);
-    for record in records {
-        let record = record.map_err(csv_error)?;
-        let line = record.position().map_or(0, |p| p.line() as usize);
-        if record.len() == 1 && record.get(0).is_some_and(<[u8]>::is_empty) {
-            continue; // a blank line
-        }
-        if record.len() != names.len() {
-            return Err(TrackParseError::FieldCount {
-                line,
-                expected: names.len(),
-                found: record.len(),
-            });
-        }
-        let text = |i: usize| {
-            std::str::from_utf8(record.get(i).unwrap_or_default())
-                .map_err(|_| TrackParseError::NotUtf8 { line })
-        };
-        let mut values = [0.0f64; 4];
-        for ((value, &col), name) in values.iter_mut().zip(&numeric).zip(NUMERIC) {
-            *value = number(text(col)?, line, name)?;
-        }
-        let id = match id_col {
-            Some(c) => Some(text(c)?).filter(|s| !s.is_empty()).map(str::to_string),
-            None => None,
-        };
-        let [t, x, y, z] = values;
-        rows.push(line, id, TrackPoint { t, x, y, z })?;
-    }
-    rows.finish()
+    read::parse_csv(body_of(bytes)?, limits, read::Split::cores())
 }
 
 /// Parses NDJSON: one object per non-blank line with keys `t`, `x`, `y`, `z` (numbers) and
-/// optionally `id` (string, integer, or null).
+/// optionally `id` (string, integer, or null). Large inputs are read on every core.
 ///
 /// # Errors
 /// A [`TrackParseError`] naming the first line and field that is wrong.
 pub fn parse_ndjson(bytes: &[u8], limits: ParseLimits) -> Result<TrackInput, TrackParseError> {
+    read::parse_ndjson(body_of(bytes)?, limits, read::Split::cores())
+}
+
+/// `bytes` without a leading UTF-8 byte-order mark, refused when nothing but whitespace is left.
+fn body_of(bytes: &[u8]) -> Result<&[u8], TrackParseError> {
     let body = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
     if body.iter().all(u8::is_ascii_whitespace) {
         return Err(TrackParseError::Empty);
     }
-    let mut rows = RowCollector::new(limits);
-    for (i, raw) in body.split(|&b| b == b'\n').enumerate() {
-        let line = i + 1;
-        let text = std::str::from_utf8(raw).map_err(|_| TrackParseError::NotUtf8 { line })?;
-        let text = text.trim();
-        if text.is_empty() {
-            continue;
-        }
-        let value: serde_json::Value =
-            serde_json::from_str(text).map_err(|e| TrackParseError::Json {
-                line,
-                message: format!("not valid JSON: {e}"),
-            })?;
-        let serde_json::Value::Object(map) = value else {
-            return Err(TrackParseError::Json {
-                line,
-                message: "expected a JSON object with keys t, id, x, y, z".into(),
-            });
-        };
-        if map.len() > limits.max_columns {
-            return Err(TrackParseError::TooManyColumns {
-                line,
-                found: map.len(),
-                limit: limits.max_columns,
-            });
-        }
-        let mut values = [0.0f64; 4];
-        for (value, name) in values.iter_mut().zip(NUMERIC) {
-            *value = match map.get(name) {
-                Some(serde_json::Value::Number(n)) => {
-                    n.as_f64().ok_or_else(|| TrackParseError::NotFinite {
-                        line,
-                        field: name,
-                        value: n.to_string(),
-                    })?
-                }
-                Some(other) => {
-                    return Err(TrackParseError::NotANumber {
-                        line,
-                        field: name,
-                        value: shown(&match other {
-                            serde_json::Value::String(s) => s.clone(),
-                            v => v.to_string(),
-                        }),
-                    });
-                }
-                None => {
-                    return Err(TrackParseError::MissingColumn {
-                        line,
-                        column: name,
-                        found: listed(map.keys().map(String::as_str)),
-                    });
-                }
-            };
-        }
-        let id = match map.get("id") {
-            None | Some(serde_json::Value::Null) => None,
-            Some(serde_json::Value::String(s)) => {
-                Some(s.trim().to_string()).filter(|s| !s.is_empty())
-            }
-            Some(serde_json::Value::Number(n)) if n.is_i64() || n.is_u64() => Some(n.to_string()),
-            Some(other) => {
-                return Err(TrackParseError::BadId {
-                    line,
-                    value: shown(&other.to_string()),
-                });
-            }
-        };
-        let [t, x, y, z] = values;
-        rows.push(line, id, TrackPoint { t, x, y, z })?;
-    }
-    rows.finish()
+    Ok(body)
 }
 
-/// Parses a finite number, naming the line and field when it is not one.
-fn number(text: &str, line: usize, field: &'static str) -> Result<f64, TrackParseError> {
-    let v: f64 = text.parse().map_err(|_| TrackParseError::NotANumber {
-        line,
-        field,
-        value: shown(text),
-    })?;
-    if v.is_finite() {
-        Ok(v)
-    } else {
-        Err(TrackParseError::NotFinite {
-            line,
-            field,
-            value: shown(text),
-        })
-    }
+/// Writes rows of points as CSV or NDJSON with every number in its shortest form that reads
+/// back to the same `f64`: what a track file, a smoothed path or a stored recording holds is
+/// exactly the points, and reading it back gives them again. The one writer of track rows.
+pub struct RowWriter {
+    out: Vec<u8>,
+    format: TrackFormat,
+    labeled: bool,
+    number: ryu::Buffer,
 }
 
-/// The rules both encodings share: caps, all-or-none labels, duplicate samples, grouping.
-struct RowCollector {
-    limits: ParseLimits,
-    rows: usize,
-    first_labeled: Option<usize>,
-    first_unlabeled: Option<usize>,
-    labeled: BTreeMap<String, Vec<(TrackPoint, usize)>>,
-    unlabeled: Vec<TrackPoint>,
-}
-
-impl RowCollector {
-    fn new(limits: ParseLimits) -> Self {
-        RowCollector {
-            limits,
-            rows: 0,
-            first_labeled: None,
-            first_unlabeled: None,
-            labeled: BTreeMap::new(),
-            unlabeled: Vec::new(),
-        }
-    }
-
-    fn push(
-        &mut self,
-        line: usize,
-        id: Option<String>,
-        point: TrackPoint,
-    ) -> Result<(), TrackParseError> {
-        self.rows += 1;
-        if self.rows > self.limits.max_rows {
-            return Err(TrackParseError::TooManyRows {
-                limit: self.limits.max_rows,
-                line,
+impl RowWriter {
+    /// A writer of rows with a drone label (`t,id,x,y,z`) or without (`t,x,y,z`); a CSV
+    /// writer starts with the header.
+    pub fn new(format: TrackFormat, labeled: bool) -> Self {
+        let mut out = Vec::new();
+        if format == TrackFormat::Csv {
+            out.extend_from_slice(if labeled {
+                b"t,id,x,y,z\n".as_slice()
+            } else {
+                b"t,x,y,z\n".as_slice()
             });
         }
-        match id {
-            Some(id) => {
-                if let Some(unlabeled_line) = self.first_unlabeled {
-                    return Err(TrackParseError::MixedIds {
-                        labeled_line: line,
-                        unlabeled_line,
-                    });
-                }
-                self.first_labeled.get_or_insert(line);
-                if !self.labeled.contains_key(&id) && self.labeled.len() >= self.limits.max_drones {
-                    return Err(TrackParseError::TooManyDrones {
-                        limit: self.limits.max_drones,
-                        line,
-                    });
-                }
-                self.labeled.entry(id).or_default().push((point, line));
-            }
-            None => {
-                if let Some(labeled_line) = self.first_labeled {
-                    return Err(TrackParseError::MixedIds {
-                        labeled_line,
-                        unlabeled_line: line,
-                    });
-                }
-                self.first_unlabeled.get_or_insert(line);
-                self.unlabeled.push(point);
-            }
+        RowWriter {
+            out,
+            format,
+            labeled,
+            number: ryu::Buffer::new(),
         }
-        Ok(())
     }
 
-    fn finish(self) -> Result<TrackInput, TrackParseError> {
-        if self.rows == 0 {
-            return Err(TrackParseError::NoRows);
-        }
-        if self.first_unlabeled.is_some() {
-            let mut points = self.unlabeled;
-            points.sort_by(|a, b| a.t.total_cmp(&b.t));
-            return Ok(TrackInput::Unlabeled(Detections { points }));
-        }
-        let mut tracks = Vec::with_capacity(self.labeled.len());
-        for (id, mut rows) in self.labeled {
-            rows.sort_by(|a, b| a.0.t.total_cmp(&b.0.t).then(a.1.cmp(&b.1)));
-            if let Some(w) = rows.windows(2).find(|w| w[0].0.t == w[1].0.t) {
-                return Err(TrackParseError::DuplicateSample {
-                    drone: id,
-                    t: w[1].0.t,
-                    first_line: w[0].1,
-                    line: w[1].1,
-                });
+    /// Appends one row; `id` is written only by a labeled writer (quoted as its format needs).
+    pub fn row(&mut self, t: f64, id: &str, [x, y, z]: [f64; 3]) {
+        let csv = self.format == TrackFormat::Csv;
+        self.out
+            .extend_from_slice(if csv { b"".as_slice() } else { b"{\"t\":" });
+        self.number(t);
+        if self.labeled {
+            if csv {
+                self.out.push(b',');
+                self.out.extend_from_slice(csv_field(id).as_bytes());
+            } else {
+                self.out.extend_from_slice(b",\"id\":");
+                // Writing a string into a Vec cannot fail.
+                let _ = serde_json::to_writer(&mut self.out, id);
             }
-            tracks.push(Track {
-                id,
-                points: rows.into_iter().map(|(p, _)| p).collect(),
-            });
         }
-        tracks.sort_by(|a, b| cmp_labels(&a.id, &b.id));
-        Ok(TrackInput::Labeled(Tracks { tracks }))
+        let keys: [&[u8]; 3] = [b",\"x\":", b",\"y\":", b",\"z\":"];
+        for (key, v) in keys.into_iter().zip([x, y, z]) {
+            self.out.extend_from_slice(if csv { b"," } else { key });
+            self.number(v);
+        }
+        self.out
+            .extend_from_slice(if csv { b"\n".as_slice() } else { b"}\n" });
+    }
+
+    fn number(&mut self, v: f64) {
+        // Track numbers are finite (the parser refuses others); a stray one is written as
+        // JSON null rather than as text no reader takes.
+        if v.is_finite() {
+            self.out
+                .extend_from_slice(self.number.format_finite(v).as_bytes());
+        } else {
+            self.out.extend_from_slice(b"null");
+        }
+    }
+
+    /// Bytes written so far.
+    pub fn len(&self) -> usize {
+        self.out.len()
+    }
+
+    /// Whether nothing, not even a header, was written.
+    pub fn is_empty(&self) -> bool {
+        self.out.is_empty()
+    }
+
+    /// The text written.
+    pub fn finish(self) -> String {
+        // Only ASCII, labels (valid UTF-8) and serde_json's output were written.
+        String::from_utf8(self.out).unwrap_or_default()
     }
 }
-
-/// Decimal places written for time (1 µs).
-const T_DECIMALS: usize = 6;
-/// Decimal places written for positions (0.1 mm).
-const XYZ_DECIMALS: usize = 4;
 
 /// Writes labeled tracks as CSV `t,id,x,y,z`, rows ordered by time, then by label.
 pub fn tracks_to_csv(tracks: &Tracks) -> String {
-    write_csv(tracks, |id| csv_field(id).into_owned())
+    write_rows(tracks, TrackFormat::Csv, |id| id.into())
 }
 
 /// [`tracks_to_csv`] for people to open in a spreadsheet: labels are [`spreadsheet_safe`].
 /// (Read back, such a label keeps its apostrophe: exports are for reading, not re-analysis.)
 pub fn tracks_to_export_csv(tracks: &Tracks) -> String {
-    write_csv(tracks, |id| csv_field(&spreadsheet_safe(id)).into_owned())
+    write_rows(tracks, TrackFormat::Csv, spreadsheet_safe)
 }
 
-fn write_csv(tracks: &Tracks, label: impl Fn(&str) -> String) -> String {
-    let mut out = String::from("t,id,x,y,z\n");
+/// Writes labeled tracks as NDJSON, rows ordered by time, then by label.
+pub fn tracks_to_ndjson(tracks: &Tracks) -> String {
+    write_rows(tracks, TrackFormat::Ndjson, |id| id.into())
+}
+
+fn write_rows<'a>(
+    tracks: &'a Tracks,
+    format: TrackFormat,
+    label: impl Fn(&'a str) -> std::borrow::Cow<'a, str>,
+) -> String {
+    let mut w = RowWriter::new(format, true);
     for (id, p) in rows_in_time_order(tracks) {
-        let _ = writeln!(
-            out,
-            "{:.T_DECIMALS$},{},{:.XYZ_DECIMALS$},{:.XYZ_DECIMALS$},{:.XYZ_DECIMALS$}",
-            p.t,
-            label(id),
-            p.x,
-            p.y,
-            p.z
-        );
+        w.row(p.t, &label(id), [p.x, p.y, p.z]);
     }
-    out
+    w.finish()
 }
 
 /// A cell a spreadsheet would run as a formula (one starting with `=`, `+`, `@`, a tab or a
@@ -647,47 +487,22 @@ pub fn spreadsheet_safe(text: &str) -> std::borrow::Cow<'_, str> {
     }
 }
 
-/// Writes labeled tracks as NDJSON, rows ordered by time, then by label.
-pub fn tracks_to_ndjson(tracks: &Tracks) -> String {
-    let mut out = String::new();
-    for (id, p) in rows_in_time_order(tracks) {
-        let _ = writeln!(
-            out,
-            "{{\"t\":{:.T_DECIMALS$},\"id\":{},\"x\":{:.XYZ_DECIMALS$},\"y\":{:.XYZ_DECIMALS$},\"z\":{:.XYZ_DECIMALS$}}}",
-            p.t,
-            serde_json::Value::String(id.to_string()),
-            p.x,
-            p.y,
-            p.z
-        );
-    }
-    out
-}
-
 /// Writes unlabeled detections as CSV `t,x,y,z`, in their stored order.
 pub fn detections_to_csv(detections: &Detections) -> String {
-    let mut out = String::from("t,x,y,z\n");
-    for p in &detections.points {
-        let _ = writeln!(
-            out,
-            "{:.T_DECIMALS$},{:.XYZ_DECIMALS$},{:.XYZ_DECIMALS$},{:.XYZ_DECIMALS$}",
-            p.t, p.x, p.y, p.z
-        );
-    }
-    out
+    write_detections(detections, TrackFormat::Csv)
 }
 
 /// Writes unlabeled detections as NDJSON, in their stored order.
 pub fn detections_to_ndjson(detections: &Detections) -> String {
-    let mut out = String::new();
+    write_detections(detections, TrackFormat::Ndjson)
+}
+
+fn write_detections(detections: &Detections, format: TrackFormat) -> String {
+    let mut w = RowWriter::new(format, false);
     for p in &detections.points {
-        let _ = writeln!(
-            out,
-            "{{\"t\":{:.T_DECIMALS$},\"x\":{:.XYZ_DECIMALS$},\"y\":{:.XYZ_DECIMALS$},\"z\":{:.XYZ_DECIMALS$}}}",
-            p.t, p.x, p.y, p.z
-        );
+        w.row(p.t, "", [p.x, p.y, p.z]);
     }
-    out
+    w.finish()
 }
 
 /// Every (label, point), ordered by time and then by the tracks' order.
@@ -974,7 +789,7 @@ mod tests {
         let tracks = labeled("t,id,x,y,z\n0,\"=1+1,2\",0,0,0\n0,-4,0,0,0\n");
         let csv = tracks_to_export_csv(&tracks);
         assert!(
-            csv.contains("\n0.000000,\"'=1+1,2\",") && csv.contains("\n0.000000,-4,"),
+            csv.contains("\n0.0,\"'=1+1,2\",") && csv.contains("\n0.0,-4,"),
             "{csv}"
         );
         // The interchange writer stays exact.
@@ -988,7 +803,7 @@ mod tests {
         assert_eq!(labeled(&csv), tracks);
         assert_eq!(labeled(&tracks_to_ndjson(&tracks)), tracks);
         assert!(
-            csv.starts_with("t,id,x,y,z\n0.000000,\"a,1\",0.0000,0.0000,0.5000\n"),
+            csv.starts_with("t,id,x,y,z\n0.0,\"a,1\",0.0,0.0,0.5\n"),
             "{csv}"
         );
         let det = Detections {
@@ -1014,6 +829,27 @@ mod tests {
         fn arbitrary_text_rows_never_panic(body in "[0-9a-z,.\"{}:\n -]{0,200}") {
             let _ = parse_tracks(format!("t,id,x,y,z\n{body}").as_bytes(), ParseLimits::default());
             let _ = parse_tracks(format!("{{{body}").as_bytes(), ParseLimits::default());
+        }
+
+        #[test]
+        fn written_numbers_read_back_exactly(
+            values in proptest::collection::vec(
+                (proptest::num::f64::NORMAL | proptest::num::f64::SUBNORMAL | proptest::num::f64::ZERO, -1e9f64..1e9),
+                1..20,
+            ),
+        ) {
+            let tracks = Tracks {
+                tracks: vec![Track {
+                    id: "d \"1\", x".into(),
+                    points: values
+                        .iter()
+                        .enumerate()
+                        .map(|(k, &(v, w))| TrackPoint { t: k as f64 + w.fract().abs(), x: v, y: w, z: -v })
+                        .collect(),
+                }],
+            };
+            proptest::prop_assert_eq!(&labeled(&tracks_to_csv(&tracks)), &tracks);
+            proptest::prop_assert_eq!(&labeled(&tracks_to_ndjson(&tracks)), &tracks);
         }
 
         #[test]

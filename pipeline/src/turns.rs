@@ -96,30 +96,34 @@ fn angle_between(a: [f64; 3], b: [f64; 3], min: f64) -> Option<f64> {
 
 /// The turns of every drone, in time order.
 pub fn turns_from_tracks(tracks: &[Resampled], params: &Params) -> Vec<TurnEvent> {
-    let mut all = Vec::new();
-    for track in tracks {
-        let mut mine = Vec::new();
-        let last = track.segments.len().saturating_sub(1);
-        for (i, seg) in track.segments.iter().enumerate() {
-            turns_in_segment(&track.id, seg, (i > 0, i < last), params, &mut mine);
-        }
-        for pair in track.segments.windows(2) {
-            if let Some(e) = hidden_turn(&track.id, &pair[0], &pair[1], params) {
-                // A visible turn already explains the heading change.
-                let near = |v: &TurnEvent| {
-                    v.t >= e.t_min() - params.turn_window_s
-                        && v.t <= e.t_max() + params.turn_window_s
-                };
-                if !mine.iter().any(near) {
-                    mine.push(e);
-                }
-            }
-        }
-        mine.sort_by(|a, b| a.t.total_cmp(&b.t));
-        all.extend(refractory(mine, params.refractory_s));
-    }
+    let mut all: Vec<TurnEvent> = crate::par::map(tracks, |track| turns_of(track, params))
+        .into_iter()
+        .flatten()
+        .collect();
     all.sort_by(|a, b| a.t.total_cmp(&b.t).then_with(|| a.drone.cmp(&b.drone)));
     all
+}
+
+/// One drone's turns, in time order.
+fn turns_of(track: &Resampled, params: &Params) -> Vec<TurnEvent> {
+    let mut mine = Vec::new();
+    let last = track.segments.len().saturating_sub(1);
+    for (i, seg) in track.segments.iter().enumerate() {
+        turns_in_segment(&track.id, seg, (i > 0, i < last), params, &mut mine);
+    }
+    for pair in track.segments.windows(2) {
+        if let Some(e) = hidden_turn(&track.id, &pair[0], &pair[1], params) {
+            // A visible turn already explains the heading change.
+            let near = |v: &TurnEvent| {
+                v.t >= e.t_min() - params.turn_window_s && v.t <= e.t_max() + params.turn_window_s
+            };
+            if !mine.iter().any(near) {
+                mine.push(e);
+            }
+        }
+    }
+    mine.sort_by(|a, b| a.t.total_cmp(&b.t));
+    refractory(mine, params.refractory_s)
 }
 
 fn turns_in_segment(

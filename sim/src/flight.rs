@@ -614,6 +614,25 @@ fn hidden_at<'a>(mut intervals: impl Iterator<Item = &'a Occlusion>, t: f64) -> 
     intervals.any(|o| o.start_s <= t && t < o.end_s)
 }
 
+/// Steps of an observed position per metre (0.1 mm) and of an observed time per second (1 µs):
+/// what a tracking system writes. Observed tracks written to a file and read back are then
+/// exactly the tracks in memory, in short numbers. (The true positions are kept whole.)
+pub const POSITION_STEPS_PER_M: f64 = 1e4;
+/// See [`POSITION_STEPS_PER_M`].
+pub const TIME_STEPS_PER_S: f64 = 1e6;
+
+/// A point as the sensor reports it: time and position rounded to their steps. Dividing the rounded
+/// count by the (exact) power of ten gives the double nearest the decimal, as reading it would.
+fn reported(t: f64, pos: [f64; 3]) -> TrackPoint {
+    let round = |v: f64, steps: f64| (v * steps).round() / steps;
+    TrackPoint {
+        t: round(t, TIME_STEPS_PER_S),
+        x: round(pos[0], POSITION_STEPS_PER_M),
+        y: round(pos[1], POSITION_STEPS_PER_M),
+        z: round(pos[2], POSITION_STEPS_PER_M),
+    }
+}
+
 /// What the sensor sees: noise added, hidden rows dropped, labels removed if asked.
 fn observe(cfg: &SimConfig, truth: &Tracks, occlusions: &[Occlusion]) -> TrackInput {
     let mut noise = Rand::new(cfg.seed, Stream::Noise);
@@ -633,12 +652,7 @@ fn observe(cfg: &SimConfig, truth: &Tracks, occlusions: &[Occlusion]) -> TrackIn
                 *x = cfg.noise_m * noise.normal();
             }
             if !hidden_at(mine.iter().copied(), p.t) {
-                out.push(TrackPoint {
-                    t: p.t,
-                    x: p.x + e[0],
-                    y: p.y + e[1],
-                    z: p.z + e[2],
-                });
+                out.push(reported(p.t, [p.x + e[0], p.y + e[1], p.z + e[2]]));
             }
         }
     }
