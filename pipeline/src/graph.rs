@@ -757,8 +757,9 @@ fn learn_parent_weights(
 ) -> Result<(), Cancelled> {
     let cell = |p: usize, c: usize| p * n + c;
     // The turns as flat arrays, built once: per turn its "unseen" cell and the range of its
-    // candidates; per candidate its (parent, child) cell and delay density.
-    let mut turns: Vec<(usize, usize, usize)> = Vec::new();
+    // candidates; per candidate its (parent, child) cell and delay density. Each drone's turns
+    // touch only the cells of its own parents, so the drones are learned apart.
+    let mut turns: Vec<Vec<(usize, usize, usize)>> = vec![Vec::new(); n];
     let mut cells: Vec<usize> = Vec::new();
     let mut dens: Vec<f64> = Vec::new();
     let mut totals = vec![0.0f64; n];
@@ -772,54 +773,162 @@ fn learn_parent_weights(
                     dens.push(d);
                 }
             }
-            turns.push((cell(n, c), start, cells.len()));
+            turns[c].push((cell(n, c), start, cells.len()));
             totals[c] += 1.0;
         }
     }
-    // The cells the prior allows, with their pseudo-counts and normalisers.
-    let active: Vec<(usize, f64, f64)> = (0..=n)
-        .flat_map(|p| (0..n).map(move |c| (p, c)))
-        .filter_map(|(p, c)| {
-            let i = cell(p, c);
-            if prior.near_count[i] == 0.0 {
-                return None;
-            }
-            let (alpha, kinds) = (prior.alpha, prior.kinds[c]);
-            let pseudo = alpha * kinds * prior.near[i] / prior.near_total[c].max(1e-9);
-            Some((i, pseudo, kinds / (totals[c] + alpha * kinds)))
+    // Per drone, the cells the prior allows, with their pseudo-counts and normalisers.
+    let active: Vec<Vec<(usize, f64, f64)>> = (0..n)
+        .map(|c| {
+            (0..=n)
+                .filter_map(|p| {
+                    let i = cell(p, c);
+                    if prior.near_count[i] == 0.0 {
+                        return None;
+                    }
+                    let (alpha, kinds) = (prior.alpha, prior.kinds[c]);
+                    let pseudo = alpha * kinds * prior.near[i] / prior.near_total[c].max(1e-9);
+                    Some((i, pseudo, kinds / (totals[c] + alpha * kinds)))
+                })
+                .collect()
         })
         .collect();
-    let mut counts = vec![0.0f64; (n + 1) * n];
-    for _ in 0..INNER_ITERATIONS {
-        cancel.check()?;
-        for &(i, _, _) in &active {
-            counts[i] = 0.0;
-        }
-        for &(null_cell, start, end) in &turns {
-            let nw = null * theta[null_cell];
-            let z: f64 = nw
-                + cells[start..end]
-                    .iter()
-                    .zip(&dens[start..end])
-                    .map(|(&i, &d)| d * theta[i])
-                    .sum::<f64>();
-            let scale = 1.0 / z;
-            for (&i, &d) in cells[start..end].iter().zip(&dens[start..end]) {
-                counts[i] += d * theta[i] * scale;
+    // The drones in one block per core, of about equal work. Each block runs the same rounds on
+    // its own cells; after each round the blocks compare their largest change, and all stop at
+    // the first round in which no cell anywhere moved more than 1e-6, as one loop over every
+    // drone would: the weights are the same, bit for bit, whatever the number of blocks.
+    let work: Vec<usize> = (0..n)
+        .map(|c| turns[c].last().map_or(0, |t| t.2) - turns[c].first().map_or(0, |t| t.1) + 1)
+        .collect();
+    let blocks = balanced_blocks(&work, crate::par::cores());
+    let rounds = RoundSync::new(blocks.len());
+    let learn_block = |slot: usize, block: &std::ops::Range<usize>| {
+        let mut theta = theta.to_vec();
+        let mut counts = vec![0.0f64; (n + 1) * n];
+        for round in 0..INNER_ITERATIONS {
+            let stopped = cancel.raised();
+            let mut change = 0.0f64;
+            for c in block.clone() {
+                for &(i, _, _) in &active[c] {
+                    counts[i] = 0.0;
+                }
+                for &(null_cell, start, end) in &turns[c] {
+                    let nw = null * theta[null_cell];
+                    let z: f64 = nw
+                        + cells[start..end]
+                            .iter()
+                            .zip(&dens[start..end])
+                            .map(|(&i, &d)| d * theta[i])
+                            .sum::<f64>();
+                    let scale = 1.0 / z;
+                    for (&i, &d) in cells[start..end].iter().zip(&dens[start..end]) {
+                        counts[i] += d * theta[i] * scale;
+                    }
+                    counts[null_cell] += nw * scale;
+                }
+                for &(i, pseudo, norm) in &active[c] {
+                    let next = (counts[i] + pseudo) * norm;
+                    change = change.max((next - theta[i]).abs());
+                    theta[i] = next;
+                }
             }
-            counts[null_cell] += nw * scale;
+            match rounds.end(slot, round, change, stopped) {
+                Round::Cancelled => return Err(Cancelled),
+                Round::Converged => break,
+                Round::Again => {}
+            }
         }
-        let mut change = 0.0f64;
-        for &(i, pseudo, norm) in &active {
-            let next = (counts[i] + pseudo) * norm;
-            change = change.max((next - theta[i]).abs());
-            theta[i] = next;
+        Ok(theta)
+    };
+    // One thread a block (each waits for the others at the end of a round).
+    let learned: Vec<Result<Vec<f64>, Cancelled>> = std::thread::scope(|scope| {
+        let learn_block = &learn_block;
+        let others: Vec<_> = blocks
+            .iter()
+            .enumerate()
+            .skip(1)
+            .map(|(slot, block)| scope.spawn(move || learn_block(slot, block)))
+            .collect();
+        let mut all = vec![learn_block(0, &blocks[0])];
+        for h in others {
+            all.push(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
         }
-        if change < 1e-6 {
-            break;
+        all
+    });
+    for (block, learned) in blocks.iter().zip(learned) {
+        let learned = learned?;
+        for c in block.clone() {
+            for p in 0..=n {
+                theta[cell(p, c)] = learned[cell(p, c)];
+            }
         }
     }
     Ok(())
+}
+
+/// `0..work.len()` cut into at most `parts` contiguous ranges of about equal summed work.
+fn balanced_blocks(work: &[usize], parts: usize) -> Vec<std::ops::Range<usize>> {
+    let total: usize = work.iter().sum();
+    let parts = parts.clamp(1, work.len().max(1));
+    let mut blocks = Vec::with_capacity(parts);
+    let (mut start, mut done) = (0, 0);
+    for (i, w) in work.iter().enumerate() {
+        done += w;
+        if done * parts >= total * (blocks.len() + 1) && blocks.len() + 1 < parts {
+            blocks.push(start..i + 1);
+            start = i + 1;
+        }
+    }
+    blocks.push(start..work.len());
+    blocks
+}
+
+/// What the blocks of [`learn_parent_weights`] decide together at the end of a round.
+enum Round {
+    Again,
+    Converged,
+    Cancelled,
+}
+
+/// The end of a round for blocks run side by side: each posts its largest change and whether
+/// it saw the cancellation, waits for the others, and all take the same decision. Two sets of
+/// slots, by the round's parity, so a block that runs ahead never overwrites what a slower one
+/// still has to read.
+struct RoundSync {
+    barrier: std::sync::Barrier,
+    change: [Vec<std::sync::atomic::AtomicU64>; 2],
+    stopped: [Vec<std::sync::atomic::AtomicBool>; 2],
+}
+
+impl RoundSync {
+    fn new(blocks: usize) -> Self {
+        RoundSync {
+            barrier: std::sync::Barrier::new(blocks),
+            change: std::array::from_fn(|_| (0..blocks).map(|_| Default::default()).collect()),
+            stopped: std::array::from_fn(|_| (0..blocks).map(|_| Default::default()).collect()),
+        }
+    }
+
+    /// Block `slot` ends `round` with its largest `change`, having seen the cancellation or not.
+    fn end(&self, slot: usize, round: usize, change: f64, stopped: bool) -> Round {
+        use std::sync::atomic::Ordering::SeqCst;
+        let parity = round % 2;
+        self.change[parity][slot].store(change.to_bits(), SeqCst);
+        self.stopped[parity][slot].store(stopped, SeqCst);
+        self.barrier.wait();
+        if self.stopped[parity].iter().any(|s| s.load(SeqCst)) {
+            return Round::Cancelled;
+        }
+        let most = self.change[parity]
+            .iter()
+            .map(|c| f64::from_bits(c.load(SeqCst)))
+            .fold(0.0, f64::max);
+        if most < 1e-6 {
+            Round::Converged
+        } else {
+            Round::Again
+        }
+    }
 }
 
 /// Lags from each drone's usual parent, in every episode where both turned in view, up to
@@ -1092,6 +1201,7 @@ fn weighted_quantile(values: &mut [(f64, f64)], q: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
     use crate::turns::TurnEvent;
 
     fn turn(drone: &str, t: f64) -> TurnEvent {
@@ -1113,6 +1223,52 @@ mod tests {
 
     fn labels(n: &[&str]) -> Vec<String> {
         n.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn drones_are_cut_into_blocks_of_about_equal_work() {
+        assert_eq!(balanced_blocks(&[5, 5, 5, 5], 2), [0..2, 2..4]);
+        assert_eq!(balanced_blocks(&[9, 1, 1, 1], 2), [0..1, 1..4]);
+        assert_eq!(balanced_blocks(&[1, 1, 1], 8), [0..1, 1..2, 2..3]);
+        assert_eq!(balanced_blocks(&[], 4), [0..0]);
+        let blocks = balanced_blocks(&[3, 0, 7, 2, 2, 9, 1], 3);
+        assert_eq!(blocks.first().unwrap().start, 0);
+        assert_eq!(blocks.last().unwrap().end, 7);
+        assert!(
+            blocks.windows(2).all(|w| w[0].end == w[1].start),
+            "{blocks:?}"
+        );
+    }
+
+    #[test]
+    fn the_graph_is_the_same_on_one_core_and_on_several() {
+        // A 12-drone ring; each manoeuvre starts at another drone and runs both ways round,
+        // with uneven hops.
+        let n = 12;
+        let names: Vec<String> = (1..=n).map(|i| format!("d{i}")).collect();
+        let episodes: Vec<Episode> = (0..30)
+            .map(|e| {
+                let mut turns: Vec<TurnEvent> = (0..n)
+                    .map(|k| {
+                        let hops = k.min(n - k) as f64;
+                        let jitter = 0.3 * ((e * n + k) as f64 * 1.7).sin();
+                        turn(
+                            &names[(e + k) % n],
+                            100.0 * e as f64 + hops * (1.0 + jitter),
+                        )
+                    })
+                    .collect();
+                turns.sort_by(|a, b| a.t.total_cmp(&b.t));
+                Episode { turns }
+            })
+            .collect();
+        let drones: Vec<&str> = names.iter().map(String::as_str).collect();
+        let one = crate::par::with_cores(1, || infer(&episodes, &drones));
+        for cores in [2, 3, 5] {
+            let several = crate::par::with_cores(cores, || infer(&episodes, &drones));
+            assert_eq!(several, one, "{cores} cores");
+        }
+        assert!(one.edges.len() >= n - 1, "{:?}", one.edges);
     }
 
     fn undirected(g: &CommGraph) -> Vec<(String, String)> {

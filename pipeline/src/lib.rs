@@ -1,8 +1,9 @@
 //! The swarmtopo analysis, pure and synchronous.
 //!
 //! This crate takes bytes or values and returns values or a typed error. It does no I/O of its
-//! own: no files, no sockets, no clock, no async, no global state. The CLI, the server and the
-//! simulator all call the same functions.
+//! own: no files, no sockets, no clock, no async, no global state. Large work is spread over
+//! the cores with scoped threads, and the answer never depends on how many there are. The CLI,
+//! the server and the simulator all call the same functions.
 //!
 //! Modules, in the order the data flows:
 //! - [`tracks`]: the track-stream formats (CSV and NDJSON) to [`Tracks`]; rows without ids go

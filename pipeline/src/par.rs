@@ -5,7 +5,26 @@
 
 /// How many threads [`map`] uses at most: the cores this process may run on.
 pub(crate) fn cores() -> usize {
+    #[cfg(test)]
+    if let Some(n) = CORES.with(std::cell::Cell::get) {
+        return n;
+    }
     std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+}
+
+#[cfg(test)]
+thread_local! {
+    /// A test's number of cores for the work this thread starts.
+    static CORES: std::cell::Cell<Option<usize>> = const { std::cell::Cell::new(None) };
+}
+
+/// `f` run as if this process had `n` cores (for the work started on this thread).
+#[cfg(test)]
+pub(crate) fn with_cores<R>(n: usize, f: impl FnOnce() -> R) -> R {
+    let before = CORES.with(|c| c.replace(Some(n)));
+    let out = f();
+    CORES.with(|c| c.set(before));
+    out
 }
 
 /// `f` of every item, in order, the items cut into one block per core.

@@ -460,7 +460,6 @@ fn csv_row<'a>(
 
 /// The rows of a chunk of plain CSV whose first line is `line`.
 fn plain_rows(bytes: &[u8], mut line: usize, layout: Layout, limits: ParseLimits) -> Chunk<'_> {
-    const SKIP: usize = usize::MAX;
     // Per column, where its field goes: the four numbers, then the id; other columns are
     // only counted.
     let mut slot = vec![SKIP; layout.columns + 1];
@@ -474,6 +473,13 @@ fn plain_rows(bytes: &[u8], mut line: usize, layout: Layout, limits: ParseLimits
     let mut rest = bytes;
     while !rest.is_empty() {
         let text = next_line(&mut rest);
+        if let Some((point, label)) = quick_row(text, &slot) {
+            if !chunk.push(line, label.map(Cow::Borrowed), point) {
+                return chunk;
+            }
+            line += 1;
+            continue;
+        }
         // Each kept field's byte range in the line.
         let mut picked = [(0, 0); 5];
         let (mut count, mut start) = (0, 0);
@@ -514,6 +520,56 @@ fn plain_rows(bytes: &[u8], mut line: usize, layout: Layout, limits: ParseLimits
         line += 1;
     }
     chunk
+}
+
+/// A field's slot in [`plain_rows`] for a column that is only counted.
+const SKIP: usize = usize::MAX;
+
+/// A well-formed row in one pass: each number parsed where its field starts, the other fields
+/// stepped over. `None` for anything else (a blank line, a bad or missing field, a label that
+/// is not UTF-8), which the field-by-field path then reads, with its error.
+fn quick_row<'a>(text: &'a [u8], slot: &[usize]) -> Option<(TrackPoint, Option<&'a str>)> {
+    let columns = slot.len() - 1;
+    let mut values = [0.0f64; 4];
+    let mut label: &[u8] = &[];
+    let mut i = 0;
+    let skip_space = |i: &mut usize| {
+        while text.get(*i).is_some_and(u8::is_ascii_whitespace) {
+            *i += 1;
+        }
+    };
+    for (col, &k) in slot[..columns].iter().enumerate() {
+        skip_space(&mut i);
+        if k < 4 {
+            let (v, used) = fast_float2::parse_partial::<f64, _>(&text[i..]).ok()?;
+            if used == 0 || !v.is_finite() {
+                return None;
+            }
+            values[k] = v;
+            i += used;
+        } else {
+            let start = i;
+            i += memchr::memchr(b',', &text[i..]).unwrap_or(text.len() - i);
+            if k == 4 {
+                label = text[start..i].trim_ascii();
+            }
+        }
+        skip_space(&mut i);
+        if col + 1 < columns {
+            if text.get(i) != Some(&b',') {
+                return None;
+            }
+            i += 1;
+        } else if i != text.len() {
+            return None;
+        }
+    }
+    let label = std::str::from_utf8(label).ok()?;
+    let [t, x, y, z] = values;
+    Some((
+        TrackPoint { t, x, y, z },
+        Some(label).filter(|l| !l.is_empty()),
+    ))
 }
 
 /// CSV with quotes (or lone carriage returns), through the `csv` crate, in one chunk.
@@ -1002,7 +1058,7 @@ mod tests {
     proptest::proptest! {
         #[test]
         fn the_plain_csv_splitter_reads_as_the_csv_reader(
-            body in "[0-9a-c,. \t\r\n-]{0,160}",
+            body in "[0-9a-cefinE+,. \t\r\n-]{0,160}",
             header in proptest::sample::select(vec!["t,id,x,y,z", " t , x ,y,z", "id,z,y,x,t,q", "\n\nt,id,x,y,z"]),
         ) {
             let text = format!("{header}\n{body}");
@@ -1013,6 +1069,30 @@ mod tests {
                 same(&plain, &parse_csv(bytes, caps(6, 3), WHOLE), &text)?;
                 same(&plain, &parse_csv(bytes, caps(6, 3), LINES), &text)?;
             }
+        }
+
+        #[test]
+        fn rows_of_odd_numbers_read_as_the_csv_reader_reads_them(
+            rows in proptest::collection::vec(
+                proptest::collection::vec(
+                    proptest::sample::select(vec![
+                        "1", " 2.5 ", "1e3", "-0", "+.5", "1.", "\t7\t", "inf", "NaN", "1e", "abc",
+                        "", " 1 2", "0x1", "1.5.2", "9007199254740993", "1e-320", "\x0c3",
+                    ]),
+                    4,
+                ),
+                1..8,
+            ),
+            ids in proptest::collection::vec(proptest::sample::select(vec!["a", " b ", "", "c d", "7"]), 8),
+        ) {
+            let body: String = rows
+                .iter()
+                .zip(&ids)
+                .map(|(f, id)| format!("{},{id},{},{},{}\n", f[0], f[1], f[2], f[3]))
+                .collect();
+            let text = format!("t,id,x,y,z\n{body}");
+            let bytes = text.as_bytes();
+            same(parse_csv(bytes, caps(100, 10), TINY), parse_csv_quoted(bytes, caps(100, 10)), &text)?;
         }
 
         #[test]
