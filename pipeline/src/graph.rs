@@ -1230,7 +1230,7 @@ mod tests {
         assert_eq!(balanced_blocks(&[5, 5, 5, 5], 2), [0..2, 2..4]);
         assert_eq!(balanced_blocks(&[9, 1, 1, 1], 2), [0..1, 1..4]);
         assert_eq!(balanced_blocks(&[1, 1, 1], 8), [0..1, 1..2, 2..3]);
-        assert_eq!(balanced_blocks(&[], 4), [0..0]);
+        assert_eq!(balanced_blocks(&[], 4), vec![std::ops::Range { start: 0, end: 0 }]);
         let blocks = balanced_blocks(&[3, 0, 7, 2, 2, 9, 1], 3);
         assert_eq!(blocks.first().unwrap().start, 0);
         assert_eq!(blocks.last().unwrap().end, 7);
