@@ -399,8 +399,9 @@ pub(crate) fn graph_with_start(
     };
     // Every round asks for the same pairs: where the table fits, they are looked up once.
     let pairs: usize = episodes.iter().map(|ep| ep.turns.len().pow(2)).sum();
+    let threads = crate::par::cores_for(episodes.iter().map(|ep| ep.turns.len()).sum());
     let table: Option<Vec<Vec<f64>>> = (pairs <= CLOSENESS_TABLE_MAX).then(|| {
-        crate::par::map(episodes, |ep| {
+        crate::par::map_on(threads, episodes, |ep| {
             let m = ep.turns.len();
             let mut row = vec![0.0; m * m];
             for j in 0..m {
@@ -651,7 +652,8 @@ fn candidates_under(
 ) -> Candidates {
     let reach = model.hi + 6.0 * model.blur;
     let spread: Vec<(&Episode, f64)> = episodes.iter().zip(spread.iter().copied()).collect();
-    crate::par::map(&spread, |&(ep, spread)| {
+    let threads = crate::par::cores_for(spread.iter().map(|(ep, _)| ep.turns.len()).sum());
+    crate::par::map_on(threads, &spread, |&(ep, spread)| {
         (0..ep.turns.len())
             .map(|k| {
                 let child = &ep.turns[k];
@@ -800,7 +802,10 @@ fn learn_parent_weights(
     let work: Vec<usize> = (0..n)
         .map(|c| turns[c].last().map_or(0, |t| t.2) - turns[c].first().map_or(0, |t| t.1) + 1)
         .collect();
-    let blocks = balanced_blocks(&work, crate::par::cores());
+    let blocks = balanced_blocks(
+        &work,
+        crate::par::cores_for(turns.iter().map(Vec::len).sum()),
+    );
     let rounds = RoundSync::new(blocks.len());
     let learn_block = |slot: usize, block: &std::ops::Range<usize>| {
         let mut theta = theta.to_vec();
@@ -1144,7 +1149,8 @@ fn spatial_length(episodes: &[Episode], nodes: &[String], positions: &Positions<
             .fold(f64::INFINITY, f64::min);
         nearest.is_finite().then_some(nearest)
     };
-    let mut d: Vec<f64> = crate::par::map(episodes, |e| {
+    let threads = crate::par::cores_for(episodes.iter().map(|e| e.turns.len()).sum());
+    let mut d: Vec<f64> = crate::par::map_on(threads, episodes, |e| {
         e.turns.iter().filter_map(nearest).collect::<Vec<f64>>()
     })
     .concat();
@@ -1230,7 +1236,10 @@ mod tests {
         assert_eq!(balanced_blocks(&[5, 5, 5, 5], 2), [0..2, 2..4]);
         assert_eq!(balanced_blocks(&[9, 1, 1, 1], 2), [0..1, 1..4]);
         assert_eq!(balanced_blocks(&[1, 1, 1], 8), [0..1, 1..2, 2..3]);
-        assert_eq!(balanced_blocks(&[], 4), vec![std::ops::Range { start: 0, end: 0 }]);
+        assert_eq!(
+            balanced_blocks(&[], 4),
+            vec![std::ops::Range { start: 0, end: 0 }]
+        );
         let blocks = balanced_blocks(&[3, 0, 7, 2, 2, 9, 1], 3);
         assert_eq!(blocks.first().unwrap().start, 0);
         assert_eq!(blocks.last().unwrap().end, 7);

@@ -27,9 +27,35 @@ pub(crate) fn with_cores<R>(n: usize, f: impl FnOnce() -> R) -> R {
     out
 }
 
+/// Fewest units of work (turns, for the cascade's tables) worth a thread of their own: below
+/// twice this, starting threads costs more than it saves.
+const MIN_WORK_PER_THREAD: usize = 1000;
+
+/// The threads for `work` units: one below twice [`MIN_WORK_PER_THREAD`], else every core.
+pub(crate) fn cores_for(work: usize) -> usize {
+    #[cfg(test)]
+    if let Some(n) = CORES.with(std::cell::Cell::get) {
+        return n;
+    }
+    if work < 2 * MIN_WORK_PER_THREAD {
+        1
+    } else {
+        cores()
+    }
+}
+
 /// `f` of every item, in order, the items cut into one block per core.
 pub(crate) fn map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
-    let threads = cores().min(items.len());
+    map_on(cores(), items, f)
+}
+
+/// [`map`] on at most `threads` threads.
+pub(crate) fn map_on<T: Sync, R: Send>(
+    threads: usize,
+    items: &[T],
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<R> {
+    let threads = threads.min(items.len());
     if threads <= 1 {
         return items.iter().map(f).collect();
     }
