@@ -808,6 +808,8 @@ fn learn_parent_weights(
     );
     let rounds = RoundSync::new(blocks.len());
     let learn_block = |slot: usize, block: &std::ops::Range<usize>| {
+        // A block that fails lets the others go instead of leaving them waiting for it.
+        let _leave = rounds.leave_on_panic();
         let mut theta = theta.to_vec();
         let mut counts = vec![0.0f64; (n + 1) * n];
         for round in 0..INNER_ITERATIONS {
@@ -898,40 +900,89 @@ enum Round {
 /// The end of a round for blocks run side by side: each posts its largest change and whether
 /// it saw the cancellation, waits for the others, and all take the same decision. Two sets of
 /// slots, by the round's parity, so a block that runs ahead never overwrites what a slower one
-/// still has to read.
+/// still has to read. A block that panics marks the rounds lost, and the others stop (as if
+/// cancelled) rather than wait for it; its panic goes on in the caller.
 struct RoundSync {
-    barrier: std::sync::Barrier,
-    change: [Vec<std::sync::atomic::AtomicU64>; 2],
-    stopped: [Vec<std::sync::atomic::AtomicBool>; 2],
+    blocks: usize,
+    state: std::sync::Mutex<RoundState>,
+    turn: std::sync::Condvar,
+}
+
+struct RoundState {
+    arrived: usize,
+    generation: usize,
+    change: [Vec<f64>; 2],
+    stopped: [Vec<bool>; 2],
+    lost: bool,
 }
 
 impl RoundSync {
     fn new(blocks: usize) -> Self {
         RoundSync {
-            barrier: std::sync::Barrier::new(blocks),
-            change: std::array::from_fn(|_| (0..blocks).map(|_| Default::default()).collect()),
-            stopped: std::array::from_fn(|_| (0..blocks).map(|_| Default::default()).collect()),
+            blocks,
+            state: std::sync::Mutex::new(RoundState {
+                arrived: 0,
+                generation: 0,
+                change: [vec![0.0; blocks], vec![0.0; blocks]],
+                stopped: [vec![false; blocks], vec![false; blocks]],
+                lost: false,
+            }),
+            turn: std::sync::Condvar::new(),
         }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, RoundState> {
+        // No code panics while holding the lock; a poisoned one still holds whole values.
+        self.state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     /// Block `slot` ends `round` with its largest `change`, having seen the cancellation or not.
     fn end(&self, slot: usize, round: usize, change: f64, stopped: bool) -> Round {
-        use std::sync::atomic::Ordering::SeqCst;
         let parity = round % 2;
-        self.change[parity][slot].store(change.to_bits(), SeqCst);
-        self.stopped[parity][slot].store(stopped, SeqCst);
-        self.barrier.wait();
-        if self.stopped[parity].iter().any(|s| s.load(SeqCst)) {
+        let mut state = self.lock();
+        state.change[parity][slot] = change;
+        state.stopped[parity][slot] = stopped;
+        state.arrived += 1;
+        if state.arrived == self.blocks {
+            state.arrived = 0;
+            state.generation += 1;
+            self.turn.notify_all();
+        } else {
+            let generation = state.generation;
+            while state.generation == generation && !state.lost {
+                state = self
+                    .turn
+                    .wait(state)
+                    .unwrap_or_else(std::sync::PoisonError::into_inner);
+            }
+        }
+        if state.lost || state.stopped[parity].iter().any(|&s| s) {
             return Round::Cancelled;
         }
-        let most = self.change[parity]
-            .iter()
-            .map(|c| f64::from_bits(c.load(SeqCst)))
-            .fold(0.0, f64::max);
+        let most = state.change[parity].iter().copied().fold(0.0, f64::max);
         if most < 1e-6 {
             Round::Converged
         } else {
             Round::Again
+        }
+    }
+
+    /// A guard that marks the rounds lost if its block unwinds.
+    fn leave_on_panic(&self) -> LeaveOnPanic<'_> {
+        LeaveOnPanic(self)
+    }
+}
+
+/// See [`RoundSync::leave_on_panic`].
+struct LeaveOnPanic<'a>(&'a RoundSync);
+
+impl Drop for LeaveOnPanic<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.lock().lost = true;
+            self.0.turn.notify_all();
         }
     }
 }
@@ -1247,6 +1298,31 @@ mod tests {
             blocks.windows(2).all(|w| w[0].end == w[1].start),
             "{blocks:?}"
         );
+    }
+
+    #[test]
+    fn a_block_that_fails_does_not_leave_the_others_waiting() {
+        let rounds = RoundSync::new(2);
+        let outcome = std::thread::scope(|scope| {
+            let failing = scope.spawn(|| {
+                let _leave = rounds.leave_on_panic();
+                panic!("a block fails before the end of its round");
+            });
+            let waiting = scope.spawn(|| rounds.end(1, 0, 1.0, false));
+            assert!(failing.join().is_err());
+            waiting.join().unwrap()
+        });
+        assert!(matches!(outcome, Round::Cancelled));
+        // Two blocks that both arrive go on together, then stop together.
+        let rounds = RoundSync::new(2);
+        let (a, b) = std::thread::scope(|scope| {
+            let a = scope.spawn(|| [rounds.end(0, 0, 1.0, false), rounds.end(0, 1, 1e-9, false)]);
+            let b = scope.spawn(|| [rounds.end(1, 0, 1e-9, false), rounds.end(1, 1, 1e-9, false)]);
+            (a.join().unwrap(), b.join().unwrap())
+        });
+        for r in [a, b] {
+            assert!(matches!(r, [Round::Again, Round::Converged]));
+        }
     }
 
     #[test]
