@@ -799,8 +799,10 @@ fn learn_parent_weights(
     // its own cells; after each round the blocks compare their largest change, and all stop at
     // the first round in which no cell anywhere moved more than 1e-6, as one loop over every
     // drone would: the weights are the same, bit for bit, whatever the number of blocks.
-    let work: Vec<usize> = (0..n)
-        .map(|c| turns[c].last().map_or(0, |t| t.2) - turns[c].first().map_or(0, |t| t.1) + 1)
+    // A drone's work: its candidates and its "unseen" cells, over all its turns.
+    let work: Vec<usize> = turns
+        .iter()
+        .map(|ts| ts.iter().map(|&(_, start, end)| end - start + 1).sum())
         .collect();
     let blocks = balanced_blocks(
         &work,

@@ -393,8 +393,9 @@ impl RowWriter {
     /// Appends one row; `id` is written only by a labeled writer (quoted as its format needs).
     pub fn row(&mut self, t: f64, id: &str, [x, y, z]: [f64; 3]) {
         let csv = self.format == TrackFormat::Csv;
-        self.out
-            .extend_from_slice(if csv { b"".as_slice() } else { b"{\"t\":" });
+        if !csv {
+            self.out.extend_from_slice(b"{\"t\":");
+        }
         self.number(t);
         if self.labeled {
             if csv {
@@ -417,13 +418,8 @@ impl RowWriter {
 
     fn number(&mut self, v: f64) {
         // Track numbers are finite (the parser refuses others); a stray one is written as
-        // JSON null rather than as text no reader takes.
-        if v.is_finite() {
-            self.out
-                .extend_from_slice(self.number.format_finite(v).as_bytes());
-        } else {
-            self.out.extend_from_slice(b"null");
-        }
+        // `NaN` or `inf`, which the parser then names as not finite.
+        self.out.extend_from_slice(self.number.format(v).as_bytes());
     }
 
     /// Bytes written so far.

@@ -581,15 +581,14 @@ fn parse_csv_quoted(body: &[u8], limits: ParseLimits) -> Result<TrackInput, Trac
         .from_reader(body);
     let mut records = reader.byte_records();
     let mut lines = LineAt::new(body);
-    let mut csv_error = |e: csv::Error| TrackParseError::Csv {
+    let csv_error = |e: csv::Error, lines: &mut LineAt<'_>| TrackParseError::Csv {
         line: e.position().map_or(0, |p| lines.at(p.byte())),
         message: e.to_string(),
     };
     let header = match records.next() {
-        Some(r) => r.map_err(&mut csv_error)?,
+        Some(r) => r.map_err(|e| csv_error(e, &mut lines))?,
         None => return Err(TrackParseError::Empty),
     };
-    let mut lines = LineAt::new(body);
     let line = header.position().map_or(1, |p| lines.at(p.byte()));
     let fields: Vec<&[u8]> = header.iter().collect();
     let layout = header_layout(&fields, line, limits)?;
@@ -597,7 +596,7 @@ fn parse_csv_quoted(body: &[u8], limits: ParseLimits) -> Result<TrackInput, Trac
     for record in records {
         let record = match record {
             Ok(r) => r,
-            Err(e) => return collect([chunk.fail(csv_error(e))], limits),
+            Err(e) => return collect([chunk.fail(csv_error(e, &mut lines))], limits),
         };
         let line = record.position().map_or(0, |p| lines.at(p.byte()));
         if record.len() == 1 && record.get(0).is_some_and(<[u8]>::is_empty) {
