@@ -2,12 +2,13 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context as _;
 use clap::Args;
 use swarmtopo_pipeline::analysis::AnalysisError;
-use swarmtopo_pipeline::clip::{Clip, ClipError, ClipLimits, clip_from_archive};
+use swarmtopo_pipeline::clip::{ArchiveBytes, Clip, ClipError, ClipLimits, open_clip};
 use swarmtopo_pipeline::evaluate::{evaluate, identity_map, score_tracking};
 use swarmtopo_pipeline::smooth::{Boundary, Ccma, Kernel, ccma};
 use swarmtopo_pipeline::track::{TrackerStats, track_detections};
@@ -82,6 +83,44 @@ pub enum InputError {
     /// The analysis stopped.
     #[error(transparent)]
     Analysis(#[from] AnalysisError),
+    /// The recording's file cannot be read.
+    #[error("cannot read the recording: {0}")]
+    Read(#[from] std::io::Error),
+}
+
+/// A recording to analyse.
+#[derive(Debug, Clone, Copy)]
+pub enum Input<'a> {
+    /// Its bytes, in memory.
+    Bytes(&'a [u8]),
+    /// A file: a track file is memory-mapped; a clip archive is read where it lies, frame by
+    /// frame, so that memory does not grow with the clip.
+    File(&'a Path),
+}
+
+/// A recording opened: a track file's bytes, or a clip archive.
+enum Opened<'a> {
+    Borrowed(&'a [u8]),
+    Mapped(crate::mapped::FileBytes),
+    Clip(Arc<dyn ArchiveBytes>),
+}
+
+/// Opens `input`: an archive (by its first bytes) as a clip, anything else as a track file.
+fn open(input: Input<'_>) -> Result<Opened<'_>, InputError> {
+    match input {
+        Input::Bytes(bytes) if is_archive(bytes) => Ok(Opened::Clip(Arc::new(bytes.to_vec()))),
+        Input::Bytes(bytes) => Ok(Opened::Borrowed(bytes)),
+        Input::File(path) => {
+            let file = std::fs::File::open(path)?;
+            let mut head = [0u8; 512];
+            let n = ArchiveBytes::read_at(&file, 0, &mut head)?;
+            if is_archive(&head[..n]) {
+                Ok(Opened::Clip(Arc::new(file)))
+            } else {
+                Ok(Opened::Mapped(crate::mapped::read(path)?))
+            }
+        }
+    }
 }
 
 /// Whether `bytes` start like a zip, gzip or tar archive (the stereo clip formats).
@@ -93,22 +132,32 @@ pub fn is_archive(bytes: &[u8]) -> bool {
 /// A stereo clip goes through the whole front end (see [`crate::vision`]).
 ///
 /// # Errors
-/// A malformed file (with the line and field) or clip (with the entry).
-pub fn tracks_from_bytes(
+/// A malformed file (with the line and field) or clip (with the entry), or an unreadable file.
+pub fn tracks_from(
+    input: Input<'_>,
+    params: &Params,
+) -> Result<(Tracks, Option<TrackerStats>), InputError> {
+    let archive = match open(input)? {
+        Opened::Borrowed(bytes) => return tracks_from_file_bytes(bytes, params),
+        Opened::Mapped(bytes) => return tracks_from_file_bytes(&bytes, params),
+        Opened::Clip(archive) => archive,
+    };
+    let clip = clip_within(archive, params)?;
+    let (tracks, stats) = crate::vision::tracks_from_clip(
+        &clip,
+        params,
+        &DetectorKind::Background,
+        &mut |_| {},
+        &AtomicBool::new(false),
+    )?;
+    Ok((tracks, Some(stats.tracker)))
+}
+
+/// A track file's tracks; rows without ids go through the tracker.
+fn tracks_from_file_bytes(
     bytes: &[u8],
     params: &Params,
 ) -> Result<(Tracks, Option<TrackerStats>), InputError> {
-    if is_archive(bytes) {
-        let clip = clip_within(bytes, params)?;
-        let (tracks, stats) = crate::vision::tracks_from_clip(
-            &clip,
-            params,
-            &DetectorKind::Background,
-            &mut |_| {},
-            &AtomicBool::new(false),
-        )?;
-        return Ok((tracks, Some(stats.tracker)));
-    }
     Ok(match parse_tracks(bytes, ParseLimits::default())? {
         TrackInput::Labeled(tracks) => (tracks, None),
         TrackInput::Unlabeled(d) => {
@@ -140,12 +189,12 @@ pub fn tracker_note(s: &TrackerStats) -> String {
 ///
 /// # Errors
 /// A malformed clip (with the entry), or frames over the cap or the budget.
-fn clip_within(bytes: &[u8], params: &Params) -> Result<Clip, InputError> {
+fn clip_within(archive: Arc<dyn ArchiveBytes>, params: &Params) -> Result<Clip, InputError> {
     let limits = ClipLimits {
         max_frame_pixels: params.max_frame_pixels,
         ..ClipLimits::default()
     };
-    let clip = clip_from_archive(bytes, limits)?;
+    let clip = open_clip(archive, limits)?;
     swarmtopo_pipeline::vision::check_frame_budget(&clip.rig, params)?;
     Ok(clip)
 }
@@ -163,31 +212,42 @@ struct Front {
     truth_tracks: Option<Tracks>,
 }
 
+/// A track file's tracks (the tracker's, for rows without ids) before the analysis.
+fn track_front(
+    bytes: &[u8],
+    params: &Params,
+    progress: &mut dyn FnMut(&'static str, f64),
+) -> Result<Front, InputError> {
+    progress("parse", 0.0);
+    let (tracks, tracker) = tracks_from_file_bytes(bytes, params)?;
+    let note = tracker.map(|s| format!("the rows carry no drone ids: {}", tracker_note(&s)));
+    Ok(Front {
+        tracks,
+        kind: "tracks",
+        share: 0.1,
+        note,
+        truth: None,
+        truth_tracks: None,
+    })
+}
+
 /// Share of a clip's progress taken by the front end (decode, detect, match): it dominates.
 const FRONT_SHARE: f64 = 0.8;
 
 fn front(
-    bytes: &[u8],
+    input: Input<'_>,
     params: &Params,
     detector: &DetectorKind,
     progress: &mut dyn FnMut(&'static str, f64),
     cancel: &AtomicBool,
 ) -> Result<Front, InputError> {
-    if !is_archive(bytes) {
-        progress("parse", 0.0);
-        let (tracks, tracker) = tracks_from_bytes(bytes, params)?;
-        let note = tracker.map(|s| format!("the rows carry no drone ids: {}", tracker_note(&s)));
-        return Ok(Front {
-            tracks,
-            kind: "tracks",
-            share: 0.1,
-            note,
-            truth: None,
-            truth_tracks: None,
-        });
-    }
+    let archive = match open(input)? {
+        Opened::Borrowed(bytes) => return track_front(bytes, params, progress),
+        Opened::Mapped(bytes) => return track_front(&bytes, params, progress),
+        Opened::Clip(archive) => archive,
+    };
     progress("read", 0.0);
-    let clip = clip_within(bytes, params)?;
+    let clip = clip_within(archive, params)?;
     if cancel.load(Ordering::Relaxed) {
         return Err(AnalysisError::Cancelled("detect").into());
     }
@@ -228,8 +288,8 @@ fn front(
 ///
 /// # Errors
 /// Malformed input, or the analysis stopped (cancelled, or no drones).
-pub fn report_from_bytes(
-    bytes: &[u8],
+pub fn report_from(
+    input: Input<'_>,
     params: &Params,
     detector: &DetectorKind,
     truth: Option<&Truth>,
@@ -237,7 +297,7 @@ pub fn report_from_bytes(
     progress: &mut dyn FnMut(&'static str, f64),
     cancel: &AtomicBool,
 ) -> Result<(Report, Tracks), InputError> {
-    let front = front(bytes, params, detector, progress, cancel)?;
+    let front = front(input, params, detector, progress, cancel)?;
     if cancel.load(Ordering::Relaxed) {
         return Err(AnalysisError::Cancelled("resample").into());
     }
@@ -271,13 +331,12 @@ pub fn report_from_bytes(
 /// A tracked point farther than this from every true drone is a false track, metres.
 pub const TRACKING_MATCH_M: f64 = 0.5;
 
-/// Reads and parses a track file (see [`tracks_from_bytes`]).
+/// Reads a track file or a clip's tracks (see [`tracks_from`]).
 ///
 /// # Errors
-/// An unreadable file, a malformed one (with the line and field), or a stereo archive.
+/// An unreadable file, or a malformed one (with the line and field, or the entry).
 pub fn read_tracks(path: &Path, params: &Params) -> anyhow::Result<(Tracks, Option<TrackerStats>)> {
-    let bytes = crate::mapped::read(path).with_context(|| format!("reading {}", path.display()))?;
-    tracks_from_bytes(&bytes, params).with_context(|| path.display().to_string())
+    tracks_from(Input::File(path), params).with_context(|| path.display().to_string())
 }
 
 /// The analysis parameters from `--param` pairs.
@@ -332,11 +391,9 @@ pub fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let bytes = crate::mapped::read(&args.input)
-        .with_context(|| format!("reading {}", args.input.display()))?;
     let mut bar = ProgressBar::new();
-    let result = report_from_bytes(
-        &bytes,
+    let result = report_from(
+        Input::File(&args.input),
         &params,
         &detector,
         truth.as_ref(),

@@ -559,8 +559,8 @@ fn run_camera(
     let mut clip = std::io::Cursor::new(Vec::new());
     swarmtopo_sim::render_clip(&run, cfg.rate_hz, cfg.altitude_m, &render, &mut clip)?;
     let started = std::time::Instant::now();
-    let (report, _) = crate::analyze::report_from_bytes(
-        clip.get_ref(),
+    let (report, _) = crate::analyze::report_from(
+        crate::analyze::Input::Bytes(clip.get_ref()),
         params,
         &swarmtopo_pipeline::vision::DetectorKind::Background,
         Some(&run.truth),

@@ -4,6 +4,7 @@
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use axum::body::Bytes;
 use futures_util::{Stream, StreamExt as _};
@@ -14,7 +15,7 @@ use crate::analyze::is_archive;
 use crate::error::ApiError;
 use crate::model::Recording;
 use crate::store::{NewRecording, Store, hex, new_id};
-use swarmtopo_pipeline::clip::{ClipError, ClipLimits, clip_from_archive};
+use swarmtopo_pipeline::clip::{ArchiveBytes, ClipError, ClipLimits, open_clip};
 
 /// An upload on disk, removed when dropped unless it was moved into the store.
 #[derive(Debug)]
@@ -157,19 +158,26 @@ pub fn file_holds(path: &Path, sha256: &str, bytes: u64) -> bool {
     if std::fs::metadata(path).map_or(true, |m| m.len() != bytes) {
         return false;
     }
-    let Ok(mut file) = std::fs::File::open(path) else {
-        return false;
-    };
+    file_sha256(path).is_ok_and(|h| h == sha256)
+}
+
+/// The SHA-256 (hex) of the file at `path`, read in blocks.
+///
+/// # Errors
+/// The file cannot be opened or read.
+pub fn file_sha256(path: &Path) -> std::io::Result<String> {
+    let mut file = std::fs::File::open(path)?;
     let mut hasher = Sha256::new();
     let mut buf = vec![0u8; 1 << 20];
     loop {
         match std::io::Read::read(&mut file, &mut buf) {
             Ok(0) => break,
             Ok(n) => hasher.update(&buf[..n]),
-            Err(_) => return false,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
         }
     }
-    hex(&hasher.finalize()) == sha256
+    Ok(hex(&hasher.finalize()))
 }
 
 /// How much of a body past the limit is still read (and dropped) before the 413 goes out, so a
@@ -206,15 +214,16 @@ where
 ///
 /// # Errors
 /// What is wrong, naming the entry.
-pub fn check_clip(bytes: &[u8], max_frame_pixels: u64) -> Result<(), ClipError> {
+pub fn check_clip(archive: Arc<dyn ArchiveBytes>, max_frame_pixels: u64) -> Result<(), ClipError> {
     let limits = ClipLimits {
         max_frame_pixels,
         ..ClipLimits::default()
     };
-    let clip = clip_from_archive(bytes, limits)?;
+    let clip = open_clip(archive, limits)?;
     if let Some(first) = clip.frames.first() {
-        first.decode_gray(false)?;
-        first.decode_gray(true)?;
+        let mut images = clip.images();
+        images.decode_gray(first, false)?;
+        images.decode_gray(first, true)?;
     }
     Ok(())
 }
@@ -237,11 +246,13 @@ pub async fn store_upload(
     }
     let path = upload.path.clone();
     let checked = tokio::task::spawn_blocking(move || -> Result<Format, ApiError> {
-        let bytes = crate::mapped::read(&path)
-            .map_err(|e| ApiError::Internal(format!("{}: {e}", path.display())))?;
-        let sniffed = Format::sniff(&bytes[..bytes.len().min(512)]);
+        let unreadable = |e: std::io::Error| ApiError::Internal(format!("{}: {e}", path.display()));
+        let file = std::fs::File::open(&path).map_err(unreadable)?;
+        let mut head = [0u8; 512];
+        let n = ArchiveBytes::read_at(&file, 0, &mut head).map_err(unreadable)?;
+        let sniffed = Format::sniff(&head[..n]);
         let format = match declared {
-            Some(f) if f.kind() == "tracks" && is_archive(&bytes) => {
+            Some(f) if f.kind() == "tracks" && is_archive(&head[..n]) => {
                 return Err(ApiError::Invalid(format!(
                     "the body is a {} archive, not the {} track file its Content-Type says",
                     sniffed.as_str(),
@@ -252,10 +263,12 @@ pub async fn store_upload(
             None => sniffed,
         };
         if format.kind() == "stereo" {
-            check_clip(&bytes, max_frame_pixels)
+            // Read where it lies, never whole: a long clip is checked in bounded memory.
+            check_clip(Arc::new(file), max_frame_pixels)
                 .map_err(|e| ApiError::Invalid(format!("stereo clip: {e}")))?;
             return Ok(format);
         }
+        let bytes = crate::mapped::read(&path).map_err(unreadable)?;
         parse_tracks(&bytes, ParseLimits::default())
             .map_err(|e| ApiError::Invalid(format!("track file: {e}")))?;
         Ok(format)

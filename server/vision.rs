@@ -85,12 +85,13 @@ fn side(
 ) {
     let stopped = || cancel.load(Ordering::Relaxed);
     let n = clip.frames.len();
+    let mut images = clip.images();
     let mut kept: HashMap<usize, GrayImage> = HashMap::new();
     for k in kind.background_indices(n, params) {
         if stopped() {
             return;
         }
-        match clip.frames[k].decode_gray(right) {
+        match images.decode_gray(&clip.frames[k], right) {
             Ok(img) => {
                 kept.insert(k, img);
             }
@@ -105,7 +106,7 @@ fn side(
         let entry = clip
             .frames
             .first()
-            .map(|f| entry_of(f, right))
+            .map(|f| f.entry(right).to_string())
             .unwrap_or_default();
         let _ = tx.send(Err(ClipError::Image {
             entry,
@@ -120,7 +121,7 @@ fn side(
         }
         let img = match kept.remove(&k) {
             Some(img) => img,
-            None => match frame.decode_gray(right) {
+            None => match images.decode_gray(frame, right) {
                 Ok(img) => img,
                 Err(e) => {
                     let _ = tx.send(Err(e));
@@ -129,20 +130,12 @@ fn side(
             },
         };
         let found = detector.detect(&img).map_err(|e| ClipError::Image {
-            entry: entry_of(frame, right),
+            entry: frame.entry(right).to_string(),
             detail: e.to_string(),
         });
         if tx.send(found).is_err() {
             return;
         }
-    }
-}
-
-fn entry_of(frame: &swarmtopo_pipeline::clip::ClipFrame, right: bool) -> String {
-    if right {
-        frame.right_entry.clone()
-    } else {
-        frame.left_entry.clone()
     }
 }
 
@@ -157,8 +150,9 @@ pub fn decode_only(clip: &Clip) -> Result<usize, ClipError> {
             .into_iter()
             .map(|right| {
                 s.spawn(move || -> Result<usize, ClipError> {
+                    let mut images = clip.images();
                     for f in &clip.frames {
-                        std::hint::black_box(f.decode_gray(right)?);
+                        std::hint::black_box(images.decode_gray(f, right)?);
                     }
                     Ok(clip.frames.len())
                 })

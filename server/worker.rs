@@ -18,11 +18,10 @@ use swarmtopo_pipeline::{Params, Truth};
 use tokio::sync::{Notify, watch};
 use tokio::task::JoinSet;
 
-use crate::analyze::{InputError, report_from_bytes};
+use crate::analyze::{Input, InputError, report_from};
 use crate::error::{MAX_DETAIL_BYTES, cut};
 use crate::metrics::Metrics;
-use crate::store::{Beat, Claimed, Outcome, Store, hex, new_id};
-use sha2::{Digest as _, Sha256};
+use crate::store::{Beat, Claimed, Outcome, Store, new_id};
 use swarmtopo_pipeline::vision::DetectorKind;
 
 /// How an idle worker waits between looks at the queue when nothing wakes it.
@@ -229,32 +228,30 @@ impl Worker {
 
     async fn analyse(&mut self, job: &Claimed) -> Finished {
         let path = self.store.recording_path(&job.sha256);
-        let bytes = match tokio::fs::read(&path).await {
-            Ok(b) => b,
-            Err(e) => {
-                return Finished::Failed(format!(
-                    "the recording's bytes are gone ({e}): upload the recording again to restore them"
-                ));
-            }
-        };
         // Bytes damaged or changed on disk since the upload are not analysed as if they were it.
-        let expected = job.sha256.clone();
-        let bytes = match tokio::task::spawn_blocking(move || {
-            let intact = hex(&Sha256::digest(&bytes)) == expected;
-            (bytes, intact)
+        // The file is hashed in blocks and then analysed where it lies: a clip is read frame by
+        // frame, never whole.
+        let hashed = tokio::task::spawn_blocking({
+            let path = path.clone();
+            move || crate::upload::file_sha256(&path)
         })
-        .await
-        {
-            Ok((bytes, true)) => bytes,
-            Ok((_, false)) => {
+        .await;
+        match hashed {
+            Ok(Ok(sha256)) if sha256 == job.sha256 => {}
+            Ok(Ok(_)) => {
                 return Finished::Failed(
                     "the recording's bytes on disk no longer match their SHA-256 (damaged or \
                      changed since the upload): upload the recording again to repair them"
                         .to_string(),
                 );
             }
+            Ok(Err(e)) => {
+                return Finished::Failed(format!(
+                    "the recording's bytes are gone ({e}): upload the recording again to restore them"
+                ));
+            }
             Err(e) => return Finished::Failed(format!("checking the recording: {e}")),
-        };
+        }
         let params = match params_from_json(&job.params) {
             Ok(p) => Params {
                 memory_budget_bytes: self.settings.memory_budget_bytes,
@@ -274,8 +271,8 @@ impl Worker {
             let cancel = cancel.clone();
             let detector = self.settings.detector.clone();
             move || {
-                let (report, tracks) = report_from_bytes(
-                    &bytes,
+                let (report, tracks) = report_from(
+                    Input::File(&path),
                     &params,
                     &detector,
                     truth.as_ref(),

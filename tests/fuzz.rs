@@ -8,6 +8,7 @@
 //! `SWARMTOPO_FUZZ_CASES` sets the cases per target (256 by default; CI runs more).
 
 use std::io::Write as _;
+use std::sync::Arc;
 
 use proptest::prelude::*;
 use proptest::test_runner::Config;
@@ -224,7 +225,11 @@ fn the_seeds_are_valid() {
     for archive in [zip_clip(), tar_clip(), gzip(&tar_clip())] {
         let clip = clip_from_archive(&archive, ClipLimits::default()).unwrap();
         assert_eq!(clip.frames.len(), 2);
-        check_clip(&archive, ClipLimits::default().max_frame_pixels).unwrap();
+        check_clip(
+            Arc::new(archive.clone()),
+            ClipLimits::default().max_frame_pixels,
+        )
+        .unwrap();
     }
 }
 
@@ -270,7 +275,7 @@ proptest! {
         if let Err(err) = clip_from_archive(&input, ClipLimits::default()) {
             short(err);
         }
-        if let Err(err) = check_clip(&input, ClipLimits::default().max_frame_pixels) {
+        if let Err(err) = check_clip(Arc::new(input.clone()), ClipLimits::default().max_frame_pixels) {
             short(err);
         }
     }

@@ -1,6 +1,7 @@
 //! The stereo clip archive (README, "Input formats"): a zip or a tar (optionally gzip-compressed)
 //! holding `rig.json`, `left/NNNNNN.png|jpg` and `right/NNNNNN.png|jpg`, optionally
-//! `frames.csv` and `truth.json`, read from bytes into a [`Clip`].
+//! `frames.csv` and `truth.json`, opened as a [`Clip`] (read through once and checked) whose
+//! images are read back one at a time from where they lie.
 //!
 //! Archives are untrusted. Every entry name is checked (no absolute path, no `..`, no
 //! backslash or drive), links are refused, and the entry count, each entry's size, the total
@@ -8,7 +9,8 @@
 //! actually read, never the sizes the headers declare.
 
 use std::collections::BTreeMap;
-use std::io::{Cursor, Read};
+use std::io::{Cursor, Read, Seek, SeekFrom, Write as _};
+use std::sync::Arc;
 
 use crate::stereo::{Rig, RigError};
 use crate::truth::{Truth, TruthError};
@@ -51,7 +53,7 @@ impl Default for ClipLimits {
 /// Default of [`ClipLimits::max_frame_pixels`].
 pub const DEFAULT_MAX_FRAME_PIXELS: u64 = 4096 * 4096;
 
-/// One stereo pair: the encoded images as stored.
+/// One stereo pair: its images' names and where they lie (read them with [`Clip::images`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ClipFrame {
     /// The frame number (`NNNNNN` of the file names).
@@ -60,16 +62,15 @@ pub struct ClipFrame {
     pub t: f64,
     /// The left image's entry name.
     pub left_entry: String,
-    /// The left image, PNG or JPEG bytes.
-    pub left: Vec<u8>,
+    left: Place,
     /// The right image's entry name.
     pub right_entry: String,
-    /// The right image, PNG or JPEG bytes.
-    pub right: Vec<u8>,
+    right: Place,
 }
 
-/// A stereo clip, read and checked.
-#[derive(Debug, Clone, PartialEq)]
+/// A stereo clip, read and checked: the rig, the truth files and the frames' places; the
+/// images stay in the archive until [`Clip::images`] reads them.
+#[derive(Clone)]
 pub struct Clip {
     /// The rig.
     pub rig: Rig,
@@ -80,6 +81,20 @@ pub struct Clip {
     /// The true positions (`truth_tracks.csv`, labeled `t,id,x,y,z`), when the archive holds
     /// them: the tracking is then scored against them.
     pub truth_tracks: Option<crate::Tracks>,
+    store: Store,
+    /// [`ClipLimits::max_entry_bytes`], kept when images are read back.
+    entry_cap: u64,
+}
+
+impl std::fmt::Debug for Clip {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Clip")
+            .field("rig", &self.rig)
+            .field("frames", &self.frames.len())
+            .field("truth", &self.truth.is_some())
+            .field("truth_tracks", &self.truth_tracks.is_some())
+            .finish_non_exhaustive()
+    }
 }
 
 /// Why an archive was refused. Every variant about an entry names it.
@@ -167,6 +182,10 @@ pub enum ClipError {
     /// `truth.json` is wrong.
     #[error("truth.json: {0}")]
     Truth(#[from] TruthError),
+    /// The archive could not be read (a file's read failed), or a tar.gz could not be
+    /// decompressed into its temporary file.
+    #[error("reading the archive: {0}")]
+    Read(String),
     /// `truth_tracks.csv` is wrong (or has rows without ids).
     #[error("truth_tracks.csv: {0}")]
     TruthTracks(String),
@@ -246,27 +265,23 @@ impl Budget {
         Ok(())
     }
 
-    /// Reads an entry whole, capped; the count is of bytes read, whatever a header said.
-    fn read(&mut self, name: &str, reader: &mut dyn Read) -> Result<Vec<u8>, ClipError> {
+    /// Reads an entry whole into `bytes`, capped; the count is of bytes read, whatever a header
+    /// said.
+    fn read(
+        &mut self,
+        name: &str,
+        reader: &mut dyn Read,
+        bytes: &mut Vec<u8>,
+    ) -> Result<(), ClipError> {
         let cap = self.limits.max_entry_bytes;
-        let mut bytes = Vec::new();
-        reader
-            .take(cap + 1)
-            .read_to_end(&mut bytes)
-            .map_err(|e| ClipError::Damaged(format!("entry {name:?}: {e}")))?;
-        if bytes.len() as u64 > cap {
-            return Err(ClipError::EntryTooLarge {
-                entry: name.to_string(),
-                limit: cap,
-            });
-        }
+        read_capped(name, reader, cap, bytes)?;
         self.total += bytes.len() as u64;
         if self.total > self.limits.max_total_bytes {
             return Err(ClipError::TooLarge {
                 limit: self.limits.max_total_bytes,
             });
         }
-        Ok(bytes)
+        Ok(())
     }
 
     fn ratio(&self, entry: &str, uncompressed: u64, compressed: u64) -> Result<(), ClipError> {
@@ -278,6 +293,27 @@ impl Budget {
         }
         Ok(())
     }
+}
+
+/// Reads `reader` to its end into `bytes` (cleared first), refusing more than `cap` bytes.
+fn read_capped(
+    name: &str,
+    reader: &mut dyn Read,
+    cap: u64,
+    bytes: &mut Vec<u8>,
+) -> Result<(), ClipError> {
+    bytes.clear();
+    reader
+        .take(cap + 1)
+        .read_to_end(bytes)
+        .map_err(|e| ClipError::Damaged(format!("entry {name:?}: {e}")))?;
+    if bytes.len() as u64 > cap {
+        return Err(ClipError::EntryTooLarge {
+            entry: name.to_string(),
+            limit: cap,
+        });
+    }
+    Ok(())
 }
 
 /// A reader that counts the bytes taken from it (the compressed side of a gzip stream).
@@ -294,17 +330,182 @@ impl<R: Read> Read for Counted<R> {
     }
 }
 
-/// Every file of the archive by clean name, within the limits.
-fn entries(bytes: &[u8], limits: ClipLimits) -> Result<BTreeMap<String, Vec<u8>>, ClipError> {
+/// Bytes an archive is read from, at any offset and from any thread: a file (read where it
+/// lies, so that memory does not grow with the clip) or bytes already in memory.
+pub trait ArchiveBytes: Send + Sync {
+    /// The length, bytes.
+    ///
+    /// # Errors
+    /// The length cannot be read (a file's metadata).
+    fn size(&self) -> std::io::Result<u64>;
+
+    /// Reads up to `buf.len()` bytes at `offset`; the count read, 0 at the end.
+    ///
+    /// # Errors
+    /// The bytes cannot be read.
+    fn read_at(&self, offset: u64, buf: &mut [u8]) -> std::io::Result<usize>;
+}
+
+impl ArchiveBytes for Vec<u8> {
+    fn size(&self) -> std::io::Result<u64> {
+        Ok(self.len() as u64)
+    }
+
+    fn read_at(&self, offset: u64, buf: &mut [u8]) -> std::io::Result<usize> {
+        let start = usize::try_from(offset)
+            .unwrap_or(usize::MAX)
+            .min(self.len());
+        let n = buf.len().min(self.len() - start);
+        buf[..n].copy_from_slice(&self[start..start + n]);
+        Ok(n)
+    }
+}
+
+impl ArchiveBytes for std::fs::File {
+    fn size(&self) -> std::io::Result<u64> {
+        Ok(self.metadata()?.len())
+    }
+
+    #[cfg(unix)]
+    fn read_at(&self, offset: u64, buf: &mut [u8]) -> std::io::Result<usize> {
+        std::os::unix::fs::FileExt::read_at(self, buf, offset)
+    }
+
+    #[cfg(windows)]
+    fn read_at(&self, offset: u64, buf: &mut [u8]) -> std::io::Result<usize> {
+        std::os::windows::fs::FileExt::seek_read(self, buf, offset)
+    }
+}
+
+/// A cursor over [`ArchiveBytes`]: cheap to clone, each clone with its own position.
+#[derive(Clone)]
+struct At {
+    bytes: Arc<dyn ArchiveBytes>,
+    pos: u64,
+    len: u64,
+}
+
+impl At {
+    fn new(bytes: Arc<dyn ArchiveBytes>) -> Result<At, ClipError> {
+        let len = bytes.size().map_err(|e| ClipError::Read(e.to_string()))?;
+        Ok(At { bytes, pos: 0, len })
+    }
+}
+
+impl Read for At {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let left = usize::try_from(self.len.saturating_sub(self.pos)).unwrap_or(usize::MAX);
+        let take = buf.len().min(left);
+        let n = self.bytes.read_at(self.pos, &mut buf[..take])?;
+        self.pos += n as u64;
+        Ok(n)
+    }
+}
+
+impl Seek for At {
+    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+        let pos = match to {
+            SeekFrom::Start(p) => Some(p),
+            SeekFrom::End(d) => self.len.checked_add_signed(d),
+            SeekFrom::Current(d) => self.pos.checked_add_signed(d),
+        };
+        self.pos = pos.ok_or_else(|| {
+            std::io::Error::new(std::io::ErrorKind::InvalidInput, "seek before the start")
+        })?;
+        Ok(self.pos)
+    }
+}
+
+/// A reader that writes every byte taken from it to a file: the decompressed tar of a
+/// tar.gz, kept so that its images can be read where they lie afterwards. The file's offsets
+/// are the stream's.
+struct Spool<R> {
+    inner: R,
+    file: std::fs::File,
+    /// Why writing the file failed, told apart from a damaged archive.
+    failed: std::rc::Rc<std::cell::RefCell<Option<String>>>,
+}
+
+impl<R: Read> Read for Spool<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        if let Err(e) = self.file.write_all(&buf[..n]) {
+            let why = format!("writing the decompressed archive to a temporary file: {e}");
+            *self.failed.borrow_mut() = Some(why.clone());
+            return Err(std::io::Error::other(why));
+        }
+        Ok(n)
+    }
+}
+
+/// Where an image lies in the archive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Place {
+    /// The zip entry with this index.
+    Zip(usize),
+    /// `len` bytes at `offset` of the tar (the decompressed one, for a tar.gz).
+    Tar { offset: u64, len: u64 },
+}
+
+/// An image entry found while the archive was read: where it lies, and its size as its header
+/// declares it (or why the header did not read).
+struct Found {
+    place: Place,
+    size: Result<(u32, u32), String>,
+}
+
+/// What reading an archive through once gives: the small files whole, the images by place.
+struct Scanned {
+    small: BTreeMap<String, Vec<u8>>,
+    images: BTreeMap<String, Found>,
+    store: Store,
+}
+
+/// How the images are read back.
+#[derive(Clone)]
+enum Store {
+    Zip(zip::ZipArchive<At>),
+    Tar(Arc<dyn ArchiveBytes>),
+}
+
+/// Files outside `left/` and `right/` the clip reads; any other is skipped.
+const SMALL_FILES: [&str; 4] = ["rig.json", "truth.json", "frames.csv", "truth_tracks.csv"];
+
+/// Keeps what an entry of clean name `name`, read into `data`, is to the clip.
+fn keep(
+    small: &mut BTreeMap<String, Vec<u8>>,
+    images: &mut BTreeMap<String, Found>,
+    name: String,
+    data: &[u8],
+    place: Place,
+) {
+    if SMALL_FILES.contains(&name.as_str()) {
+        small.insert(name, data.to_vec());
+    } else if name.starts_with("left/") || name.starts_with("right/") {
+        let size = dimensions(data);
+        images.insert(name, Found { place, size });
+    }
+}
+
+/// Reads the archive through once, within the limits: every entry's name checked, its bytes
+/// counted, the small files kept and the images' places noted. A tar.gz is decompressed into a
+/// temporary file as it is read, so that its images can be read back where they lie.
+fn scan(bytes: Arc<dyn ArchiveBytes>, limits: ClipLimits) -> Result<Scanned, ClipError> {
     let mut budget = Budget {
         limits,
         entries: 0,
         total: 0,
     };
-    let mut files = BTreeMap::new();
-    if bytes.starts_with(b"PK\x03\x04") || bytes.starts_with(b"PK\x05\x06") {
-        let mut zip = zip::ZipArchive::new(Cursor::new(bytes))
-            .map_err(|e| ClipError::Damaged(e.to_string()))?;
+    let mut small = BTreeMap::new();
+    let mut images = BTreeMap::new();
+    let mut head = [0u8; 512];
+    let mut at = At::new(bytes.clone())?;
+    let head_len = read_full(&mut at, &mut head).map_err(|e| ClipError::Read(e.to_string()))?;
+    let head = &head[..head_len];
+    at.pos = 0;
+    let mut data = Vec::new();
+    if head.starts_with(b"PK\x03\x04") || head.starts_with(b"PK\x05\x06") {
+        let mut zip = zip::ZipArchive::new(at).map_err(|e| ClipError::Damaged(e.to_string()))?;
         for i in 0..zip.len() {
             budget.entry()?;
             let mut file = zip
@@ -324,31 +525,60 @@ fn entries(bytes: &[u8], limits: ClipLimits) -> Result<BTreeMap<String, Vec<u8>>
                 continue;
             }
             let compressed = file.compressed_size();
-            let data = budget.read(&raw, &mut file)?;
+            budget.read(&raw, &mut file, &mut data)?;
             budget.ratio(&raw, data.len() as u64, compressed)?;
-            files.insert(name, data);
+            drop(file);
+            keep(&mut small, &mut images, name, &data, Place::Zip(i));
         }
-        return Ok(files);
+        return Ok(Scanned {
+            small,
+            images,
+            store: Store::Zip(zip),
+        });
     }
-    let gz = bytes.starts_with(b"\x1f\x8b");
-    let compressed = std::rc::Rc::new(std::cell::Cell::new(0u64));
-    let reader: Box<dyn Read> = if gz {
-        Box::new(flate2::read::GzDecoder::new(Counted {
-            inner: Cursor::new(bytes),
-            count: compressed.clone(),
-        }))
-    } else if bytes.get(257..262) == Some(b"ustar") {
-        Box::new(Cursor::new(bytes))
-    } else {
+    let gz = head.starts_with(b"\x1f\x8b");
+    if !gz && head.get(257..262) != Some(b"ustar") {
         return Err(ClipError::NotAnArchive);
+    }
+    let compressed = std::rc::Rc::new(std::cell::Cell::new(0u64));
+    let failed = std::rc::Rc::new(std::cell::RefCell::new(None::<String>));
+    let (reader, spool): (Box<dyn Read>, Option<std::fs::File>) = if gz {
+        let file = tempfile::tempfile().map_err(|e| {
+            ClipError::Read(format!(
+                "creating a temporary file for the decompressed archive: {e}"
+            ))
+        })?;
+        let copy = file
+            .try_clone()
+            .map_err(|e| ClipError::Read(e.to_string()))?;
+        let gunzip = flate2::read::GzDecoder::new(Counted {
+            inner: std::io::BufReader::with_capacity(1 << 16, at),
+            count: compressed.clone(),
+        });
+        let spooled = Spool {
+            inner: gunzip,
+            file: copy,
+            failed: failed.clone(),
+        };
+        (
+            Box::new(std::io::BufReader::with_capacity(1 << 16, spooled)),
+            Some(file),
+        )
+    } else {
+        (
+            Box::new(std::io::BufReader::with_capacity(1 << 16, at)),
+            None,
+        )
+    };
+    let tar_error = |e: std::io::Error| match failed.borrow().clone() {
+        Some(why) => ClipError::Read(why),
+        None => ClipError::Damaged(e.to_string()),
     };
     let mut tar = tar::Archive::new(reader);
-    let list = tar
-        .entries()
-        .map_err(|e| ClipError::Damaged(e.to_string()))?;
+    let list = tar.entries().map_err(tar_error)?;
     for entry in list {
         budget.entry()?;
-        let mut entry = entry.map_err(|e| ClipError::Damaged(e.to_string()))?;
+        let mut entry = entry.map_err(tar_error)?;
         let raw = String::from_utf8_lossy(&entry.path_bytes()).into_owned();
         let kind = entry.header().entry_type();
         let Some(name) = clean_name(&raw)? else {
@@ -360,13 +590,46 @@ fn entries(bytes: &[u8], limits: ClipLimits) -> Result<BTreeMap<String, Vec<u8>>
         if !kind.is_file() {
             continue;
         }
-        let data = budget.read(&raw, &mut entry)?;
+        let offset = entry.raw_file_position();
+        budget
+            .read(&raw, &mut entry, &mut data)
+            .map_err(|e| match failed.borrow().clone() {
+                Some(why) => ClipError::Read(why),
+                None => e,
+            })?;
         if gz {
             budget.ratio("the gzip stream", budget.total, compressed.get())?;
         }
-        files.insert(name, data);
+        let place = Place::Tar {
+            offset,
+            len: data.len() as u64,
+        };
+        keep(&mut small, &mut images, name, &data, place);
     }
-    Ok(files)
+    let store = match spool {
+        // Every image read is in the spool: the stream is written as it is taken.
+        Some(file) => Store::Tar(Arc::new(file)),
+        None => Store::Tar(bytes),
+    };
+    Ok(Scanned {
+        small,
+        images,
+        store,
+    })
+}
+
+/// Reads until `buf` is full or the end; the count read.
+fn read_full(reader: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match reader.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
 }
 
 /// The frame number and side of a frame entry; `None` for an entry outside `left/` and
@@ -428,12 +691,12 @@ fn frame_times(csv: &[u8]) -> Result<BTreeMap<u64, f64>, ClipError> {
 }
 
 /// The width and height an image's header declares.
-fn dimensions(entry: &str, bytes: &[u8]) -> Result<(u32, u32), ClipError> {
+fn dimensions(bytes: &[u8]) -> Result<(u32, u32), String> {
     image::ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
-        .map_err(|e| image_error(entry, e.to_string()))?
+        .map_err(|e| e.to_string())?
         .into_dimensions()
-        .map_err(|e| image_error(entry, e.to_string()))
+        .map_err(|e| e.to_string())
 }
 
 fn image_error(entry: &str, detail: String) -> ClipError {
@@ -443,14 +706,30 @@ fn image_error(entry: &str, detail: String) -> ClipError {
     }
 }
 
-/// Reads a clip archive from its bytes, within `limits`. Image headers are checked against the
-/// rig here; pixels are decoded later, frame by frame ([`ClipFrame::decode_gray`]).
+/// Reads a clip archive held in memory, within `limits` (see [`open_clip`]).
 ///
 /// # Errors
 /// See [`ClipError`]: every refusal names the entry it is about.
 pub fn clip_from_archive(bytes: &[u8], limits: ClipLimits) -> Result<Clip, ClipError> {
-    let mut files = entries(bytes, limits)?;
-    let rig = Rig::from_json(&files.remove("rig.json").ok_or(ClipError::MissingRig)?)?;
+    open_clip(Arc::new(bytes.to_vec()), limits)
+}
+
+/// Reads a clip archive from `bytes` (a file, read where it lies), within `limits`. The
+/// archive is read through once: names, sizes and the compression ratio checked, the small
+/// files parsed, and each image's header checked against the rig. Pixels are read and decoded
+/// later, frame by frame, through [`Clip::images`]; memory does not grow with the clip. A
+/// tar.gz is decompressed into an unnamed temporary file (in the system's temporary folder)
+/// while it is read, and its images are read back from there.
+///
+/// # Errors
+/// See [`ClipError`]: every refusal names the entry it is about.
+pub fn open_clip(bytes: Arc<dyn ArchiveBytes>, limits: ClipLimits) -> Result<Clip, ClipError> {
+    let Scanned {
+        mut small,
+        images,
+        store,
+    } = scan(bytes, limits)?;
+    let rig = Rig::from_json(&small.remove("rig.json").ok_or(ClipError::MissingRig)?)?;
     if u64::from(rig.width) * u64::from(rig.height) > limits.max_frame_pixels {
         return Err(ClipError::FrameTooLarge {
             width: rig.width,
@@ -458,11 +737,11 @@ pub fn clip_from_archive(bytes: &[u8], limits: ClipLimits) -> Result<Clip, ClipE
             limit: limits.max_frame_pixels,
         });
     }
-    let truth = files
+    let truth = small
         .remove("truth.json")
         .map(|t| Truth::from_json(&t))
         .transpose()?;
-    let truth_tracks = files
+    let truth_tracks = small
         .remove("truth_tracks.csv")
         .map(
             |t| match crate::tracks::parse_tracks(&t, crate::tracks::ParseLimits::default()) {
@@ -474,15 +753,15 @@ pub fn clip_from_archive(bytes: &[u8], limits: ClipLimits) -> Result<Clip, ClipE
             },
         )
         .transpose()?;
-    let times = files
+    let times = small
         .remove("frames.csv")
         .map(|c| frame_times(&c))
         .transpose()?;
-    let mut sides: [BTreeMap<u64, (String, Vec<u8>)>; 2] = [BTreeMap::new(), BTreeMap::new()];
-    for (name, data) in files {
+    let mut sides: [BTreeMap<u64, (String, Found)>; 2] = [BTreeMap::new(), BTreeMap::new()];
+    for (name, found) in images {
         if let Some((side, index)) = frame_of(&name)? {
             let s = usize::from(side == "right");
-            if sides[s].insert(index, (name.clone(), data)).is_some() {
+            if sides[s].insert(index, (name.clone(), found)).is_some() {
                 return Err(ClipError::FrameName { entry: name });
             }
         }
@@ -501,11 +780,14 @@ pub fn clip_from_archive(bytes: &[u8], limits: ClipLimits) -> Result<Clip, ClipE
         return Err(ClipError::NoFrames);
     }
     let mut frames = Vec::with_capacity(left.len());
-    for index in left.keys().copied().collect::<Vec<_>>() {
-        let (left_entry, l) = left.remove(&index).unwrap_or_default();
-        let (right_entry, r) = right.remove(&index).unwrap_or_default();
-        for (entry, data) in [(&left_entry, &l), (&right_entry, &r)] {
-            let (width, height) = dimensions(entry, data)?;
+    while let (Some((index, (left_entry, l))), Some((_, (right_entry, r)))) =
+        (left.pop_first(), right.pop_first())
+    {
+        for (entry, found) in [(&left_entry, &l), (&right_entry, &r)] {
+            let (width, height) = found
+                .size
+                .clone()
+                .map_err(|detail| image_error(entry, detail))?;
             if (width, height) != (rig.width, rig.height) {
                 return Err(ClipError::ImageSize {
                     entry: entry.clone(),
@@ -527,9 +809,9 @@ pub fn clip_from_archive(bytes: &[u8], limits: ClipLimits) -> Result<Clip, ClipE
             index,
             t,
             left_entry,
-            left: l,
+            left: l.place,
             right_entry,
-            right: r,
+            right: r.place,
         });
     }
     Ok(Clip {
@@ -537,27 +819,105 @@ pub fn clip_from_archive(bytes: &[u8], limits: ClipLimits) -> Result<Clip, ClipE
         frames,
         truth,
         truth_tracks,
+        store,
+        entry_cap: limits.max_entry_bytes,
     })
 }
 
-impl ClipFrame {
-    /// Decodes one side (`right` false: the left image) to 8-bit gray.
+impl Clip {
+    /// A reader of the clip's images, for one thread (make one per thread: each reads on its
+    /// own, without waiting for the others).
+    pub fn images(&self) -> Images {
+        Images {
+            store: self.store.clone(),
+            cap: self.entry_cap,
+            buf: Vec::new(),
+        }
+    }
+}
+
+/// Reads and decodes a clip's images, one at a time, from where they lie in the archive.
+pub struct Images {
+    store: Store,
+    cap: u64,
+    buf: Vec<u8>,
+}
+
+impl Images {
+    /// One side's encoded image (`right` false: the left one), as stored.
     ///
     /// # Errors
-    /// [`ClipError::Image`] naming the entry, for a truncated or corrupt image.
-    pub fn decode_gray(&self, right: bool) -> Result<image::GrayImage, ClipError> {
-        let (entry, data) = if right {
-            (&self.right_entry, &self.right)
-        } else {
-            (&self.left_entry, &self.left)
-        };
-        if data.starts_with(&[0xFF, 0xD8]) {
-            return jpeg_luma(data).map_err(|e| image_error(entry, e));
+    /// [`ClipError::Damaged`] naming the entry, when the archive cannot be read where the image
+    /// lay when the clip was opened (a file changed or cut short since).
+    pub fn bytes(&mut self, frame: &ClipFrame, right: bool) -> Result<&[u8], ClipError> {
+        let (entry, place) = frame.side(right);
+        let damaged = |detail: String| ClipError::Damaged(format!("entry {entry:?}: {detail}"));
+        match (&mut self.store, place) {
+            (Store::Zip(zip), Place::Zip(i)) => {
+                let mut file = zip.by_index(i).map_err(|e| damaged(e.to_string()))?;
+                read_capped(entry, &mut file, self.cap, &mut self.buf)?;
+            }
+            (Store::Tar(bytes), Place::Tar { offset, len }) => {
+                let len = usize::try_from(len.min(self.cap)).map_err(|e| damaged(e.to_string()))?;
+                self.buf.resize(len, 0);
+                let mut n = 0;
+                while n < len {
+                    match bytes.read_at(offset + n as u64, &mut self.buf[n..]) {
+                        Ok(0) => return Err(damaged("the archive ends inside it".to_string())),
+                        Ok(k) => n += k,
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                        Err(e) => return Err(damaged(e.to_string())),
+                    }
+                }
+            }
+            _ => return Err(damaged("not in this clip's archive".to_string())),
         }
-        image::load_from_memory(data)
-            .map(|i| i.into_luma8())
-            .map_err(|e| image_error(entry, e.to_string()))
+        Ok(&self.buf)
     }
+
+    /// One side decoded to 8-bit gray (`right` false: the left image).
+    ///
+    /// # Errors
+    /// [`ClipError::Image`] naming the entry, for a truncated or corrupt image;
+    /// [`ClipError::Damaged`] when it cannot be read (see [`Images::bytes`]).
+    pub fn decode_gray(
+        &mut self,
+        frame: &ClipFrame,
+        right: bool,
+    ) -> Result<image::GrayImage, ClipError> {
+        let entry = frame.side(right).0;
+        let data = self.bytes(frame, right)?;
+        decode_gray(entry, data)
+    }
+}
+
+impl ClipFrame {
+    /// One side's entry name and place.
+    fn side(&self, right: bool) -> (&str, Place) {
+        if right {
+            (&self.right_entry, self.right)
+        } else {
+            (&self.left_entry, self.left)
+        }
+    }
+
+    /// One side's entry name (`right` false: the left image's).
+    pub fn entry(&self, right: bool) -> &str {
+        self.side(right).0
+    }
+}
+
+/// An encoded image (PNG or JPEG) decoded to 8-bit gray; errors name `entry`.
+///
+/// # Errors
+/// [`ClipError::Image`] naming the entry, for a truncated or corrupt image.
+pub fn decode_gray(entry: &str, data: &[u8]) -> Result<image::GrayImage, ClipError> {
+    if data.starts_with(&[0xFF, 0xD8]) {
+        return jpeg_luma(data).map_err(|e| image_error(entry, e));
+    }
+    image::load_from_memory(data)
+        .map(|i| i.into_luma8())
+        .map_err(|e| image_error(entry, e.to_string()))
 }
 
 /// A JPEG's luma plane alone: a colour image's chroma is never decoded, upsampled or
@@ -644,17 +1004,18 @@ mod tests {
         assert_eq!(from_zip.rig.width, 32);
         assert!((from_zip.frames[2].t - 0.2).abs() < 1e-12, "index / fps");
         assert_eq!(from_zip.frames[1].left_entry, "left/000001.png");
+        let mut images = from_zip.images();
         assert_eq!(
-            from_zip.frames[1]
-                .decode_gray(false)
+            images
+                .decode_gray(&from_zip.frames[1], false)
                 .unwrap()
                 .get_pixel(3, 3)
                 .0,
             [11]
         );
         assert_eq!(
-            from_zip.frames[1]
-                .decode_gray(true)
+            images
+                .decode_gray(&from_zip.frames[1], true)
                 .unwrap()
                 .get_pixel(3, 3)
                 .0,
@@ -662,7 +1023,96 @@ mod tests {
         );
         for gzip in [false, true] {
             let from_tar = clip_from_archive(&tar_of(&files, gzip), ClipLimits::default()).unwrap();
-            assert_eq!(from_tar, from_zip, "gzip {gzip}");
+            assert_eq!(from_tar.rig, from_zip.rig, "gzip {gzip}");
+            assert_eq!(pixels(&from_tar), pixels(&from_zip), "gzip {gzip}");
+        }
+    }
+
+    /// A frame's number, time, left entry and decoded pixels, left and right.
+    type Decoded = (u64, f64, String, Vec<u8>, Vec<u8>);
+
+    /// Every frame, decoded.
+    fn pixels(clip: &Clip) -> Vec<Decoded> {
+        let mut images = clip.images();
+        clip.frames
+            .iter()
+            .map(|f| {
+                let l = images.decode_gray(f, false).unwrap().into_raw();
+                let r = images.decode_gray(f, true).unwrap().into_raw();
+                (f.index, f.t, f.left_entry.clone(), l, r)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_clip_reads_the_same_from_a_file_as_from_memory() {
+        let mut files = good_files(4);
+        // Entries out of frame order, right before left, as a tar of a folder may list them.
+        files[1..].reverse();
+        let dir = tempfile::tempdir().unwrap();
+        for (name, archive) in [
+            ("clip.zip", zip_of(&files)),
+            ("clip.tar", tar_of(&files, false)),
+            ("clip.tar.gz", tar_of(&files, true)),
+        ] {
+            let path = dir.path().join(name);
+            std::fs::write(&path, &archive).unwrap();
+            let from_file = open_clip(
+                Arc::new(std::fs::File::open(&path).unwrap()),
+                ClipLimits::default(),
+            )
+            .unwrap();
+            let in_memory = clip_from_archive(&archive, ClipLimits::default()).unwrap();
+            assert_eq!(from_file.frames.len(), 4, "{name}");
+            assert_eq!(pixels(&from_file), pixels(&in_memory), "{name}");
+            assert_eq!(
+                from_file
+                    .images()
+                    .decode_gray(&from_file.frames[3], true)
+                    .unwrap()
+                    .get_pixel(0, 0)
+                    .0,
+                [23],
+                "{name}: frame 3's right image"
+            );
+            // Two readers on two threads read the same images, each at its own pace.
+            let (a, b) = std::thread::scope(|s| {
+                let a = s.spawn(|| pixels(&from_file));
+                let b = s.spawn(|| pixels(&from_file));
+                (a.join().unwrap(), b.join().unwrap())
+            });
+            assert_eq!(a, b);
+        }
+    }
+
+    #[test]
+    fn a_file_cut_short_after_it_was_opened_is_refused_by_entry() {
+        let dir = tempfile::tempdir().unwrap();
+        for (name, archive) in [
+            ("clip.zip", zip_of(&good_files(3))),
+            ("clip.tar", tar_of(&good_files(3), false)),
+        ] {
+            let path = dir.path().join(name);
+            std::fs::write(&path, &archive).unwrap();
+            let clip = open_clip(
+                Arc::new(std::fs::File::open(&path).unwrap()),
+                ClipLimits::default(),
+            )
+            .unwrap();
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open(&path)
+                .unwrap()
+                .set_len(100)
+                .unwrap();
+            let e = clip
+                .images()
+                .decode_gray(&clip.frames[2], false)
+                .unwrap_err();
+            assert!(
+                matches!(&e, ClipError::Damaged(d) if d.contains("left/000002.png")),
+                "{name}: {e}"
+            );
         }
     }
 
@@ -814,7 +1264,10 @@ mod tests {
         let whole = cut[1].1.clone();
         cut[1].1 = whole[..whole.len() - 20].to_vec();
         let clip = clip_from_archive(&zip_of(&cut), d).unwrap();
-        let e = clip.frames[0].decode_gray(false).unwrap_err();
+        let e = clip
+            .images()
+            .decode_gray(&clip.frames[0], false)
+            .unwrap_err();
         assert!(
             matches!(&e, ClipError::Image { entry, .. } if entry == "left/000000.png"),
             "{e}"

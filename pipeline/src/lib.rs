@@ -1,7 +1,9 @@
 //! The swarmtopo analysis, pure and synchronous.
 //!
 //! This crate takes bytes or values and returns values or a typed error. It does no I/O of its
-//! own: no files, no sockets, no clock, no async, no global state. Large work is spread over
+//! own choosing: no sockets, no clock, no async, no global state, and no files but those its
+//! caller names (a clip archive read through the handle given to [`clip::open_clip`], which
+//! decompresses a tar.gz into an unnamed temporary file; an ONNX model loaded from its path). Large work is spread over
 //! the cores with scoped threads, and the answer never depends on how many there are. The CLI,
 //! the server and the simulator all call the same functions.
 //!

@@ -73,10 +73,11 @@ fn the_detector_finds_every_drone_and_the_pair_triangulates_onto_the_truth() {
         let clip = clip_from_archive(&render(&run, &cfg, &r), ClipLimits::default()).unwrap();
         let params = Params::default();
         let idx = background_indices(clip.frames.len(), params.background_frames);
+        let mut images = clip.images();
         let mut det = [false, true].map(|right| {
             let frames: Vec<_> = idx
                 .iter()
-                .map(|&k| clip.frames[k].decode_gray(right).unwrap())
+                .map(|&k| images.decode_gray(&clip.frames[k], right).unwrap())
                 .collect();
             side_detector(&frames, &params).unwrap()
         });
@@ -85,8 +86,12 @@ fn the_detector_finds_every_drone_and_the_pair_triangulates_onto_the_truth() {
         let mut worst_px: f64 = 0.0;
         let mut worst_m: f64 = 0.0;
         for (k, frame) in clip.frames.iter().enumerate() {
-            let left = det[0].detect(&frame.decode_gray(false).unwrap()).unwrap();
-            let right = det[1].detect(&frame.decode_gray(true).unwrap()).unwrap();
+            let left = det[0]
+                .detect(&images.decode_gray(frame, false).unwrap())
+                .unwrap();
+            let right = det[1]
+                .detect(&images.decode_gray(frame, true).unwrap())
+                .unwrap();
             assert_eq!(left.len(), 9, "frame {k}: {left:?}");
             assert_eq!(right.len(), 9, "frame {k}");
             // Each drone is found where the rig projects it.
