@@ -10,6 +10,12 @@ triangulate them. No tracking, no analysis after it.
     python3 benches/opencv_yardstick.py CLIP.zip
 
 prints the pairs per second; README's Speed section sets it beside `swarmtopo analyze CLIP`.
+
+    python3 benches/opencv_yardstick.py --decode-only CLIP.zip
+
+times OpenCV's decoding alone (libjpeg-turbo for JPEG, straight to gray) of every left image,
+one thread, in milliseconds per image: the figure `cargo bench --bench vision -- --clip
+CLIP.zip` prints for its own decoder.
 """
 import json
 import sys
@@ -75,5 +81,21 @@ def main(path):
     )
 
 
+def decode_only(path):
+    archive = zipfile.ZipFile(path)
+    names = sorted(n for n in archive.namelist() if n.startswith("left/"))
+    runs = []
+    for _ in range(3):
+        started = time.perf_counter()
+        for name in names:
+            data = np.frombuffer(archive.read(name), np.uint8)
+            cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+        runs.append((time.perf_counter() - started) * 1e3 / len(names))
+    print(f"{len(names)} images: {sorted(runs)[1]:.2f} ms per image (median of 3)")
+
+
 if __name__ == "__main__":
-    main(sys.argv[1])
+    if sys.argv[1] == "--decode-only":
+        decode_only(sys.argv[2])
+    else:
+        main(sys.argv[1])

@@ -79,7 +79,8 @@ pub struct BackgroundDetector {
     settings: BackgroundSettings,
     width: u32,
     height: u32,
-    background: Vec<f32>,
+    /// The background in fixed point: gray levels times [`FRACTION`].
+    background: Vec<u16>,
     /// The background rounded to gray levels, which the foreground test compares with.
     level: Vec<u8>,
     /// Frames seen, to learn every [`LEARN_EVERY`]th.
@@ -88,6 +89,16 @@ pub struct BackgroundDetector {
     /// between frames to spare the allocation).
     mask: Vec<u8>,
 }
+
+/// The background's fixed point: 8 bits of fraction, a 256th of a gray level. Learning at the
+/// slowest rate a frame moves the background by at least this much wherever it differs from
+/// the frame by a 20th of a level, and integer lanes keep every pass over the image in vector
+/// instructions (rounding floats to bytes would not).
+const FRACTION: u32 = 256;
+
+/// The learning rate's fixed point: 15 bits, so that a difference of background and frame
+/// (17 bits with sign) times a rate fits in an `i32`.
+const RATE_ONE: i32 = 1 << 15;
 
 const FOREGROUND: u8 = 1;
 const VISITED: u8 = 2;
@@ -117,29 +128,44 @@ pub fn background_from_frames<F: Borrow<GrayImage>>(frames: &[F]) -> Option<Gray
         .iter()
         .map(|f| f.borrow().as_raw().as_slice())
         .collect();
-    let mid = raws.len() / 2;
     let mut out = GrayImage::new(w, h);
-    let mut darker = vec![0u32; MEDIAN_BLOCK];
-    for (b, block) in out.as_mut().chunks_mut(MEDIAN_BLOCK).enumerate() {
+    // Counters as narrow as the number of frames allows: sixteen lanes to a vector for up to
+    // 255 frames.
+    match raws.len() {
+        ..=255 => median_into::<u8>(&raws, out.as_mut()),
+        256..=65_535 => median_into::<u16>(&raws, out.as_mut()),
+        _ => median_into::<u32>(&raws, out.as_mut()),
+    }
+    Some(out)
+}
+
+/// The per-pixel median of `raws` into `out`, bit by bit (see [`background_from_frames`]),
+/// counting in `C`, which must hold the number of frames.
+fn median_into<C>(raws: &[&[u8]], out: &mut [u8])
+where
+    C: Copy + Default + std::ops::AddAssign + From<bool> + Into<u64>,
+{
+    let mid = (raws.len() / 2) as u64;
+    let mut darker = [C::default(); MEDIAN_BLOCK];
+    for (b, block) in out.chunks_mut(MEDIAN_BLOCK).enumerate() {
         let start = b * MEDIAN_BLOCK;
         let darker = &mut darker[..block.len()];
         for bit in (0..8).rev() {
             let step = 1u8 << bit;
-            darker.fill(0);
-            for raw in &raws {
+            darker.fill(C::default());
+            for raw in raws {
                 let values = &raw[start..start + block.len()];
                 for ((c, &m), &v) in darker.iter_mut().zip(block.iter()).zip(values) {
-                    *c += u32::from(v < (m | step));
+                    *c += C::from(v < (m | step));
                 }
             }
             for (m, &c) in block.iter_mut().zip(darker.iter()) {
-                if c as usize <= mid {
+                if c.into() <= mid {
                     *m |= step;
                 }
             }
         }
     }
-    Some(out)
 }
 
 impl BackgroundDetector {
@@ -149,7 +175,11 @@ impl BackgroundDetector {
             settings,
             width: background.width(),
             height: background.height(),
-            background: background.as_raw().iter().map(|&p| f32::from(p)).collect(),
+            background: background
+                .as_raw()
+                .iter()
+                .map(|&p| u16::from(p) * FRACTION as u16)
+                .collect(),
             level: background.as_raw().clone(),
             seen: 0,
             mask: Vec::new(),
@@ -158,7 +188,19 @@ impl BackgroundDetector {
 }
 
 /// Mask bytes the listing of the foreground skips at a time when they are all background.
-const WORD: usize = 32;
+const WORD: usize = 64;
+
+/// Marks the foreground of a stretch of `pixels` against `level` in `mask`; whether any is.
+/// Plain byte arithmetic with no branches, which the compiler turns into vector instructions.
+#[inline(always)]
+fn mark(mask: &mut [u8], pixels: &[u8], level: &[u8], threshold: u8) -> bool {
+    let mut any = 0u8;
+    for ((m, &p), &b) in mask.iter_mut().zip(pixels).zip(level) {
+        *m = u8::from(p.abs_diff(b) >= threshold) * FOREGROUND;
+        any |= *m;
+    }
+    any != 0
+}
 
 /// Adds the foreground of `mask`, which starts at pixel `start`, to `seeds`.
 fn list(mask: &[u8], start: usize, seeds: &mut Vec<usize>) {
@@ -178,39 +220,45 @@ impl Detector for BackgroundDetector {
         let threshold = self.settings.threshold;
         // Whole gray levels: |p − b| ≥ t for integers is |p − b| ≥ ⌈t⌉.
         let level_threshold = threshold.ceil().clamp(1.0, 255.0) as u8;
-        // First a pass in bytes with no branches, which the compiler vectorises: the foreground
-        // is marked. Then the marked pixels are listed, skipping empty stretches a few words at
-        // a time.
+        // One pass a word at a time: the foreground is marked in bytes with no branches (which
+        // the compiler vectorises), and a word with any is listed at once, while in cache.
         if self.mask.len() != w * h {
             self.mask = vec![0; w * h];
         }
-        for ((&p, &b), m) in pixels.iter().zip(&self.level).zip(self.mask.iter_mut()) {
-            *m = u8::from(p.abs_diff(b) >= level_threshold) * FOREGROUND;
-        }
         let mut seeds: Vec<usize> = Vec::new();
-        let (words, rest) = self.mask.as_chunks::<WORD>();
-        for (c, word) in words.iter().enumerate() {
-            let (lanes, _) = word.as_chunks::<16>();
-            if lanes.iter().any(|&lane| u128::from_ne_bytes(lane) != 0) {
-                list(word, c * WORD, &mut seeds);
+        let (mask_words, mask_rest) = self.mask.as_chunks_mut::<WORD>();
+        let (pixel_words, pixel_rest) = pixels.as_chunks::<WORD>();
+        let (level_words, level_rest) = self.level.as_chunks::<WORD>();
+        for (c, ((m, p), b)) in mask_words
+            .iter_mut()
+            .zip(pixel_words)
+            .zip(level_words)
+            .enumerate()
+        {
+            if mark(m, p, b, level_threshold) {
+                list(m, c * WORD, &mut seeds);
             }
         }
-        list(rest, words.len() * WORD, &mut seeds);
+        let start = mask_words.len() * WORD;
+        if mark(mask_rest, pixel_rest, level_rest, level_threshold) {
+            list(mask_rest, start, &mut seeds);
+        }
         if self.seen.is_multiple_of(LEARN_EVERY) {
             // The background follows the scene everywhere but under what is detected.
             let rate = 1.0 - (1.0 - self.settings.learning_rate).powi(LEARN_EVERY as i32);
-            for ((&p, b), &m) in pixels
+            let rate = (f64::from(rate).clamp(0.0, 1.0) * f64::from(RATE_ONE)).round() as i32;
+            for (((&p, b), &m), l) in pixels
                 .iter()
                 .zip(self.background.iter_mut())
                 .zip(&self.mask)
+                .zip(self.level.iter_mut())
             {
-                let learn = f32::from(u8::from(m == 0));
-                *b += learn * rate * (f32::from(p) - *b);
-            }
-            // Rounded by adding a half and truncating (the background stays within 0..=255):
-            // `round` is a library call that stops the loop from vectorising.
-            for (l, &b) in self.level.iter_mut().zip(&self.background) {
-                *l = (b + 0.5) as i32 as u8;
+                let learn = i32::from(m == 0);
+                let target = i32::from(p) * FRACTION as i32;
+                let step = ((target - i32::from(*b)) * rate * learn + RATE_ONE / 2) >> 15;
+                // Between the old value and the frame's, so within 0..=255 levels.
+                *b = (i32::from(*b) + step) as u16;
+                *l = ((u32::from(*b) + FRACTION / 2) / FRACTION) as u8;
             }
         }
         self.seen += 1;
@@ -229,7 +277,9 @@ impl Detector for BackgroundDetector {
             let mut bbox = [u32::MAX, u32::MAX, 0, 0];
             while let Some(i) = stack.pop() {
                 let (u, v) = (i % w, i / w);
-                let d = f64::from((f32::from(pixels[i]) - self.background[i]).abs());
+                let d = (f64::from(pixels[i])
+                    - f64::from(self.background[i]) / f64::from(FRACTION))
+                .abs();
                 // The weight saturates: inside the drone every pixel counts once whatever
                 // the ground behind it, and edge pixels count by how much of them it covers.
                 let wgt = (d / saturation).min(1.0);
@@ -408,7 +458,8 @@ mod tests {
             s ^= s << 5;
             s
         };
-        for n in 1..=8 {
+        // 255 and 256 frames: the widest count of byte counters and the first of wider ones.
+        for n in (1..=8).chain([255, 256]) {
             let frames: Vec<GrayImage> = (0..n)
                 .map(|_| {
                     GrayImage::from_fn(70, 70, |_, _| {
