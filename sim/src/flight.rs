@@ -626,11 +626,16 @@ pub const TIME_STEPS_PER_S: f64 = 1e6;
 fn reported(t: f64, pos: [f64; 3]) -> TrackPoint {
     let round = |v: f64, steps: f64| (v * steps).round() / steps;
     TrackPoint {
-        t: round(t, TIME_STEPS_PER_S),
+        t: reported_time(t),
         x: round(pos[0], POSITION_STEPS_PER_M),
         y: round(pos[1], POSITION_STEPS_PER_M),
         z: round(pos[2], POSITION_STEPS_PER_M),
     }
+}
+
+/// A time as the sensor reports it, rounded to [`TIME_STEPS_PER_S`].
+fn reported_time(t: f64) -> f64 {
+    (t * TIME_STEPS_PER_S).round() / TIME_STEPS_PER_S
 }
 
 /// What the sensor sees: noise added, hidden rows dropped, labels removed if asked.
@@ -661,7 +666,8 @@ fn observe(cfg: &SimConfig, truth: &Tracks, occlusions: &[Occlusion]) -> TrackIn
         let mut cursors = vec![0usize; observed.len()];
         let mut points = Vec::new();
         for k in 0..samples {
-            let t = truth.tracks[0].points[k].t;
+            // The frame's time as the observed points carry it.
+            let t = reported_time(truth.tracks[0].points[k].t);
             let start = points.len();
             for (obs, cur) in observed.iter().zip(cursors.iter_mut()) {
                 if obs.get(*cur).is_some_and(|p| p.t == t) {

@@ -301,36 +301,42 @@ fn observation_noise_has_the_requested_spread() {
 
 #[test]
 fn unlabeled_output_has_no_ids_and_every_visible_drone_each_frame() {
-    let cfg = SimConfig {
-        unlabeled: true,
-        occlusion: 0.2,
-        ..short(TopologySpec::Mesh, 10, 6)
-    };
-    let run = simulate(&cfg).unwrap();
-    let TrackInput::Unlabeled(det) = &run.observed else {
-        panic!("expected detections")
-    };
-    let csv = detections_to_csv(det);
-    assert!(csv.starts_with("t,x,y,z\n"));
-    let parsed = parse_tracks(csv.as_bytes(), ParseLimits::default()).unwrap();
-    let TrackInput::Unlabeled(back) = parsed else {
-        panic!("parsed as labeled")
-    };
-    assert_eq!(back.points.len(), det.points.len());
-    let mut per_frame: BTreeMap<i64, usize> = BTreeMap::new();
-    for p in &det.points {
-        *per_frame.entry((p.t * 10.0).round() as i64).or_default() += 1;
-    }
-    assert_eq!(per_frame.len(), 900);
-    let hidden_now = |t: f64| {
-        run.truth
-            .occlusions
-            .iter()
-            .filter(|o| o.start_s <= t && t < o.end_s)
-            .count()
-    };
-    for (k, count) in per_frame {
-        assert_eq!(count, 10 - hidden_now(k as f64 / 10.0));
+    // 10 Hz, and 30 Hz, whose sample times are no short decimals: the reported times are
+    // rounded, and every frame must still hold its drones.
+    for rate_hz in [10.0, 30.0] {
+        let cfg = SimConfig {
+            unlabeled: true,
+            occlusion: 0.2,
+            rate_hz,
+            ..short(TopologySpec::Mesh, 10, 6)
+        };
+        let run = simulate(&cfg).unwrap();
+        let TrackInput::Unlabeled(det) = &run.observed else {
+            panic!("expected detections")
+        };
+        let csv = detections_to_csv(det);
+        assert!(csv.starts_with("t,x,y,z\n"));
+        let parsed = parse_tracks(csv.as_bytes(), ParseLimits::default()).unwrap();
+        let TrackInput::Unlabeled(back) = parsed else {
+            panic!("parsed as labeled")
+        };
+        assert_eq!(back.points.len(), det.points.len());
+        let mut per_frame: BTreeMap<i64, usize> = BTreeMap::new();
+        for p in &det.points {
+            *per_frame.entry((p.t * rate_hz).round() as i64).or_default() += 1;
+        }
+        assert_eq!(per_frame.len(), (90.0 * rate_hz) as usize, "{rate_hz} Hz");
+        let hidden_now = |t: f64| {
+            run.truth
+                .occlusions
+                .iter()
+                .filter(|o| o.start_s <= t && t < o.end_s)
+                .count()
+        };
+        for (k, count) in per_frame {
+            let t = run.truth_tracks.tracks[0].points[k as usize].t;
+            assert_eq!(count, 10 - hidden_now(t), "{rate_hz} Hz, frame {k}");
+        }
     }
 }
 
