@@ -8,10 +8,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::Context as _;
 use clap::Args;
 use swarmtopo_pipeline::analysis::AnalysisError;
+use swarmtopo_pipeline::analysis::track_and_settle;
 use swarmtopo_pipeline::clip::{ArchiveBytes, Clip, ClipError, ClipLimits, open_clip};
 use swarmtopo_pipeline::evaluate::{evaluate, identity_map, score_tracking};
 use swarmtopo_pipeline::smooth::{Boundary, Ccma, Kernel, ccma};
-use swarmtopo_pipeline::track::{TrackerStats, track_detections};
+use swarmtopo_pipeline::track::TrackerStats;
 use swarmtopo_pipeline::tracks::{
     ParseLimits, RowWriter, TrackFormat, TrackParseError, parse_tracks, tracks_to_csv,
 };
@@ -161,7 +162,7 @@ fn tracks_from_file_bytes(
     Ok(match parse_tracks(bytes, ParseLimits::default())? {
         TrackInput::Labeled(tracks) => (tracks, None),
         TrackInput::Unlabeled(d) => {
-            let (tracks, stats) = track_detections(&d, params);
+            let (tracks, stats) = track_and_settle(&d, params, &AtomicBool::new(false))?;
             (tracks, Some(stats))
         }
     })
@@ -171,8 +172,8 @@ fn tracks_from_file_bytes(
 /// and why there are more tracks than drones when there are.
 pub fn tracker_note(s: &TrackerStats) -> String {
     let mut note = format!(
-        "the tracker formed {} tracks ({} drones in view at most) from {} tracklets: {} joined to an earlier one across a gap, {} swaps undone where two drones passed too close to tell apart",
-        s.tracks, s.in_view, s.tracklets, s.joins, s.swaps
+        "the tracker formed {} tracks ({} drones in view at most) from {} tracklets: {} joined to an earlier one across a gap, {} swaps undone where two drones passed too close to tell apart, {} close passes decided again by the manoeuvres' timing where the motion could not tell which drone was which",
+        s.tracks, s.in_view, s.tracklets, s.joins, s.swaps, s.settled
     );
     if s.tracks > s.in_view {
         let _ = write!(

@@ -764,7 +764,7 @@ fn run_tracking(
     let TrackInput::Unlabeled(detections) = &run.observed else {
         anyhow::bail!("unlabeled output expected")
     };
-    let tracked = swarmtopo_pipeline::track::tracks_from_detections(detections, params);
+    let (tracked, _) = swarmtopo_pipeline::analysis::track_and_settle(detections, params, &cancel)?;
     let report = analyze(&tracked, params, &mut |_, _| {}, &cancel)?;
     let found = report.findings().renamed(&identity_map(
         &tracked,

@@ -8,9 +8,9 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 
 use image::GrayImage;
 use swarmtopo_pipeline::analysis::AnalysisError;
+use swarmtopo_pipeline::analysis::track_and_settle;
 use swarmtopo_pipeline::clip::{Clip, ClipError};
 use swarmtopo_pipeline::detect::Detection;
-use swarmtopo_pipeline::track::track_detections;
 use swarmtopo_pipeline::vision::{
     DetectorKind, FrontStats, detections, frame_points, match_settings,
 };
@@ -68,7 +68,7 @@ pub fn tracks_from_clip(
     if cancel.load(Ordering::Relaxed) {
         return Err(AnalysisError::Cancelled("track").into());
     }
-    let (tracks, tracker) = track_detections(&detections(points), params);
+    let (tracks, tracker) = track_and_settle(&detections(points), params, cancel)?;
     stats.tracker = tracker;
     Ok((tracks, stats))
 }

@@ -930,3 +930,56 @@ fn hops_that_vary_widely_are_learned_whole_and_a_star_stays_a_star() {
         assert!(r.delay.max_s >= 1.4, "seed {seed}: {:?}", r.delay);
     }
 }
+
+#[test]
+fn a_pass_the_motion_decided_wrong_is_undone_by_the_manoeuvres_timing() {
+    use swarmtopo_pipeline::analysis::settle_encounters;
+    use swarmtopo_pipeline::cancel::Cancel;
+    use swarmtopo_pipeline::track::{Encounter, exchange_after};
+    let run = simulate(&flight(TopologySpec::Ring, 9, 21)).unwrap();
+    let truth = tracks(&run).clone();
+    // Two drones the ring does not link: with their futures exchanged half way through, each
+    // one's later manoeuvres follow the other's neighbours.
+    let linked = |a: &str, b: &str| {
+        run.truth
+            .edges
+            .iter()
+            .any(|e| (e.0 == a && e.1 == b) || (e.0 == b && e.1 == a))
+    };
+    let ids: Vec<String> = truth.tracks.iter().map(|t| t.id.clone()).collect();
+    let (a, b) = ids
+        .iter()
+        .flat_map(|a| ids.iter().map(move |b| (a, b)))
+        .find(|(a, b)| a != b && !linked(a, b))
+        .map(|(a, b)| (a.clone(), b.clone()))
+        .unwrap();
+    let at = |against: f64| Encounter {
+        a: a.clone(),
+        b: b.clone(),
+        t: 100.0,
+        against,
+    };
+    let cancel = Cancel::NEVER;
+    let params = Params::default();
+    let mut swapped = truth.clone();
+    exchange_after(&mut swapped, &a, &b, 100.0);
+    assert_ne!(swapped, truth);
+
+    // Motion that barely preferred the wrong way is overruled, and the drones are themselves again.
+    let mut tracked = swapped.clone();
+    let undone = settle_encounters(&mut tracked, &[at(1.0)], &params, cancel).unwrap();
+    assert_eq!(undone, 1);
+    assert_eq!(tracked, truth);
+
+    // The right way is kept.
+    let mut tracked = truth.clone();
+    let undone = settle_encounters(&mut tracked, &[at(1.0)], &params, cancel).unwrap();
+    assert_eq!(undone, 0);
+    assert_eq!(tracked, truth);
+
+    // Motion that was sure is not overruled by timing.
+    let mut tracked = swapped.clone();
+    let undone = settle_encounters(&mut tracked, &[at(1e6)], &params, cancel).unwrap();
+    assert_eq!(undone, 0);
+    assert_eq!(tracked, swapped);
+}

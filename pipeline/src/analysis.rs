@@ -529,6 +529,110 @@ fn with_hidden_settled(
     Ok(narrowed_hidden(&episodes, &first).unwrap_or(episodes))
 }
 
+/// The cascade's log-posterior of the graph inferred from `tracks` (over the links it weighed):
+/// how well the best graph explains their turns. Two labelings of the same flight compare by
+/// it, each with the graph and delay law it explains best.
+fn cascade_score(tracks: &Tracks, params: &Params, cancel: Cancel<'_>) -> Result<f64, Cancelled> {
+    let dt = 1.0 / params.resample_hz;
+    let resampled: Vec<Resampled> =
+        crate::par::map(&tracks.tracks, |t| resample(t, dt, params.max_gap_s));
+    let smoothed = if params.smooth {
+        smooth_tracks(&resampled, params.smooth_ma_s, params.smooth_cc_s, cancel)?
+    } else {
+        resampled
+    };
+    let turns = turns_from_tracks(&smoothed, params);
+    let episodes = episodes_from_turns(&turns);
+    let drones: Vec<String> = tracks.tracks.iter().map(|t| t.id.clone()).collect();
+    let positions = Positions::new(&smoothed);
+    let (graph, _) = infer(&episodes, &drones, &positions, params, cancel)?;
+    let weighed = node_links_where(&graph, |e| !e.basis.starts_with(SILENT_BASIS));
+    let mut cascades = Cascades::new(&episodes, &graph.nodes, graph.model);
+    cascades.impute_missed(&weighed);
+    Ok(cascades.log_posterior(&weighed))
+}
+
+/// Most encounters [`settle_encounters`] weighs in one flight (those the motion decided by the
+/// least): each costs an inference of the whole flight.
+pub const MAX_SETTLED: usize = 48;
+
+/// Most points [`settle_encounters`] analyses in all, over its inferences: a large swarm weighs
+/// fewer encounters (about a few seconds of work on two cores).
+pub const SETTLE_POINTS: usize = 20_000_000;
+
+/// Where the tracker's motion model could not tell which of two drones was which after a close
+/// pass ([`crate::track::Encounter`]), the labeling the cascade explains better. A wrong
+/// decision hands one drone's later turns to the other, and its manoeuvres then follow the
+/// other's neighbours: the graph that explains them needs links the flight does not have, or
+/// explains the lags worse. So each open encounter, in time order, is undone when the cascade's
+/// log-posterior of the flight with the two futures exchanged exceeds that of the flight as
+/// tracked by more than the log odds the motion gave against it: identities are chosen by the
+/// joint evidence of motion and timing. Returns how many were undone.
+///
+/// # Errors
+/// [`Cancelled`] once `cancel` is raised.
+pub fn settle_encounters(
+    tracks: &mut Tracks,
+    open: &[crate::track::Encounter],
+    params: &Params,
+    cancel: Cancel<'_>,
+) -> Result<usize, Cancelled> {
+    if open.is_empty() || tracks.tracks.len() < 3 {
+        return Ok(0);
+    }
+    let mut list: Vec<crate::track::Encounter> = open.to_vec();
+    let points: usize = tracks.tracks.iter().map(|t| t.points.len()).sum();
+    let most = MAX_SETTLED.min((SETTLE_POINTS / points.max(1)).saturating_sub(1));
+    if list.len() > most {
+        list.sort_by(|x, y| x.against.total_cmp(&y.against));
+        list.truncate(most);
+    }
+    if list.is_empty() {
+        return Ok(0);
+    }
+    list.sort_by(|x, y| x.t.total_cmp(&y.t));
+    let mut score = cascade_score(tracks, params, cancel)?;
+    let mut undone = 0;
+    for e in 0..list.len() {
+        let crate::track::Encounter { a, b, t, against } = list[e].clone();
+        let mut other = tracks.clone();
+        crate::track::exchange_after(&mut other, &a, &b, t);
+        let exchanged = cascade_score(&other, params, cancel)?;
+        if exchanged - score > against {
+            *tracks = other;
+            score = exchanged;
+            undone += 1;
+            // Later encounters of either track now belong to the other.
+            for later in &mut list[e + 1..] {
+                for k in [&mut later.a, &mut later.b] {
+                    if *k == a {
+                        k.clone_from(&b);
+                    } else if *k == b {
+                        k.clone_from(&a);
+                    }
+                }
+            }
+        }
+    }
+    Ok(undone)
+}
+
+/// Tracks unlabeled detections ([`crate::track::track_with_open`]) and settles the encounters
+/// the motion left open by the cascade ([`settle_encounters`]); the stats count those undone.
+///
+/// # Errors
+/// [`AnalysisError::Cancelled`] once `cancel` is raised.
+pub fn track_and_settle(
+    detections: &crate::tracks::Detections,
+    params: &Params,
+    cancel: &AtomicBool,
+) -> Result<(Tracks, crate::track::TrackerStats), AnalysisError> {
+    let (mut tracks, mut stats, open) = crate::track::track_with_open(detections, params);
+    stats.settled = settle_encounters(&mut tracks, &open, params, Cancel::on(cancel))
+        .map_err(|_| AnalysisError::Cancelled("track"))?;
+    Ok((tracks, stats))
+}
+
 /// Infers the graph of some episodes and classifies it over the drones that took part.
 ///
 /// # Errors

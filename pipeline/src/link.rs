@@ -40,7 +40,11 @@
 //! the same motion model: the two paths before it are continued by the two after it the way
 //! that the model finds likelier, kept or swapped. The tracker's own choice is kept unless the
 //! swap is at least `e` times as likely (its Kalman filters saw the encounter frame by frame):
-//! drones flying side by side leave both ways equally likely, and then nothing is changed.
+//! drones flying side by side leave both ways equally likely, and then nothing is changed
+//! here. An encounter decided by odds under [`OPEN_ENCOUNTER_LOG_ODDS`] is left open
+//! ([`OpenEncounter`]): the manoeuvres' timing settles it later
+//! ([`crate::analysis::settle_encounters`]), since a drone's turns follow its own neighbours,
+//! and the labeling whose turns the cascade explains better is likelier by that much.
 
 use crate::tracks::TrackPoint;
 
@@ -295,19 +299,41 @@ fn encounters(identities: &[Vec<TrackPoint>], within_m: f64) -> Vec<Encounter> {
     out
 }
 
+/// An encounter the motion model decided by little: the two identities' futures after `t`
+/// may as well be the other way round.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OpenEncounter {
+    /// One identity (an index of the identities repaired).
+    pub a: usize,
+    /// The other.
+    pub b: usize,
+    /// The end of the encounter: exchanging the two identities' samples after it undoes the
+    /// decision.
+    pub t: f64,
+    /// The natural log of the odds the motion model (with the tracker's own choice as prior)
+    /// gives against undoing the decision, ≥ 0.
+    pub against: f64,
+}
+
+/// Encounters whose decision the motion gives odds under this natural log against undoing are
+/// left open ([`OpenEncounter`]): about 55 to 1.
+pub const OPEN_ENCOUNTER_LOG_ODDS: f64 = 4.0;
+
 /// Where two identities passed closer than the tracker can tell apart, the tracker may have
 /// swapped them. Each such encounter is decided again, in time order, by the motion model of the
 /// joins: the two identities' paths before the encounter are continued by the paths after it
 /// that the model finds likelier, kept or swapped (a swap exchanges everything after the
-/// encounter). Returns how many were swapped.
+/// encounter). Returns how many were swapped, and the encounters decided by odds under
+/// [`OPEN_ENCOUNTER_LOG_ODDS`], in time order, for other evidence to settle.
 pub fn repair_encounters(
     identities: &mut [Vec<TrackPoint>],
     within_m: f64,
     settings: &LinkSettings,
-) -> usize {
+) -> (usize, Vec<OpenEncounter>) {
     let noise_var = settings.noise_m * settings.noise_m;
     let mut list = encounters(identities, within_m);
     let mut swapped = 0;
+    let mut open = Vec::new();
     for e in 0..list.len() {
         let Encounter { a, b, t_in, t_out } = list[e];
         fn split(pts: &[TrackPoint], t_in: f64, t_out: f64) -> (&[TrackPoint], &[TrackPoint]) {
@@ -334,6 +360,16 @@ pub fn repair_encounters(
         let cost = |end: &EndState, start: &EndState| join(end, start, settings).1;
         let keep = cost(&ea, &sa) + cost(&eb, &sb);
         let swap = cost(&ea, &sb) + cost(&eb, &sa);
+        // Costs are −2 ln of densities: the log odds of the swap, the tracker's choice first.
+        let odds = (keep - swap - ENCOUNTER_PRIOR_D2) / 2.0;
+        if odds.abs() < OPEN_ENCOUNTER_LOG_ODDS {
+            open.push(OpenEncounter {
+                a,
+                b,
+                t: t_out,
+                against: odds.abs(),
+            });
+        }
         if swap < keep - ENCOUNTER_PRIOR_D2 {
             let (ka, kb) = (
                 identities[a].partition_point(|p| p.t <= t_out),
@@ -358,5 +394,5 @@ pub fn repair_encounters(
             }
         }
     }
-    swapped
+    (swapped, open)
 }

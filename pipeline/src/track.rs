@@ -196,6 +196,9 @@ pub struct TrackerStats {
     pub joins: usize,
     /// Encounters at which two tracks were swapped back.
     pub swaps: usize,
+    /// Encounters the motion decided by little that the cascade's timing undid
+    /// ([`crate::analysis::settle_encounters`]; 0 when only tracked).
+    pub settled: usize,
     /// The most detections in one frame, reached in at least 1 % of the frames: the number of
     /// drones in view.
     pub in_view: usize,
@@ -250,6 +253,16 @@ fn in_view(points: &[TrackPoint]) -> usize {
 /// and an optimal assignment per frame) forms tracklets, [`crate::link`] joins them across
 /// gaps and decides again where two drones passed too close to tell apart.
 pub fn track_detections(detections: &Detections, params: &Params) -> (Tracks, TrackerStats) {
+    let (tracks, stats, _) = track_with_open(detections, params);
+    (tracks, stats)
+}
+
+/// [`track_detections`], with the encounters the motion decided by little, in time order,
+/// for the cascade to settle ([`crate::analysis::settle_encounters`]).
+pub fn track_with_open(
+    detections: &Detections,
+    params: &Params,
+) -> (Tracks, TrackerStats, Vec<Encounter>) {
     let r = params.track_noise_m.powi(2);
     let q = params.track_accel_mps2.powi(2);
     let mut filters: Vec<Filter> = Vec::new();
@@ -440,21 +453,34 @@ pub fn track_detections(detections: &Detections, params: &Params) -> (Tracks, Tr
         .collect();
     // Two detections closer than this can each fall within the other's gate.
     let ambiguous_m = params.track_noise_m * (2.0 * params.track_gate).sqrt();
-    let swaps = repair_encounters(&mut identities, ambiguous_m, &settings);
-    identities.sort_by(|a: &Vec<TrackPoint>, b| {
-        let first = |p: &Vec<TrackPoint>| p.first().map_or(0.0, |f| f.t);
-        first(a).total_cmp(&first(b))
-    });
+    let (swaps, open) = repair_encounters(&mut identities, ambiguous_m, &settings);
+    let mut order: Vec<usize> = (0..identities.len()).collect();
+    let first = |p: &[TrackPoint]| p.first().map_or(0.0, |f| f.t);
+    order.sort_by(|&a, &b| first(&identities[a]).total_cmp(&first(&identities[b])));
     // A track shorter than the minimum is a ghost of blobs merging and splitting, not a drone.
-    let span = |p: &[TrackPoint]| p.last().map_or(0.0, |l| l.t) - p.first().map_or(0.0, |f| f.t);
+    let span = |p: &[TrackPoint]| p.last().map_or(0.0, |l| l.t) - first(p);
+    order.retain(|&k| span(&identities[k]) >= params.track_min_s);
+    let mut name: Vec<Option<String>> = vec![None; identities.len()];
+    for (rank, &k) in order.iter().enumerate() {
+        name[k] = Some((rank + 1).to_string());
+    }
+    let open = open
+        .into_iter()
+        .filter_map(|e| {
+            Some(Encounter {
+                a: name[e.a].clone()?,
+                b: name[e.b].clone()?,
+                t: e.t,
+                against: e.against,
+            })
+        })
+        .collect();
     let tracks = Tracks {
-        tracks: identities
-            .into_iter()
-            .filter(|points| span(points) >= params.track_min_s)
-            .enumerate()
-            .map(|(k, points)| Track {
-                id: (k + 1).to_string(),
-                points,
+        tracks: order
+            .iter()
+            .map(|&k| Track {
+                id: name[k].clone().unwrap_or_default(),
+                points: std::mem::take(&mut identities[k]),
             })
             .collect(),
     };
@@ -462,10 +488,44 @@ pub fn track_detections(detections: &Detections, params: &Params) -> (Tracks, Tr
         tracklets: tracklets.len(),
         joins,
         swaps,
+        settled: 0,
         in_view: seen,
         tracks: tracks.tracks.len(),
     };
-    (tracks, stats)
+    (tracks, stats, open)
+}
+
+/// An encounter of two output tracks that the motion decided by little (see
+/// [`crate::link::OpenEncounter`]): tracks `a` and `b` after `t` may as well be exchanged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Encounter {
+    /// One track's id.
+    pub a: String,
+    /// The other's.
+    pub b: String,
+    /// Exchanging the two tracks' points after this time undoes the decision, seconds.
+    pub t: f64,
+    /// The natural log of the odds the motion gives against undoing it.
+    pub against: f64,
+}
+
+/// Tracks `a` and `b` exchange their points after `t`.
+pub fn exchange_after(tracks: &mut Tracks, a: &str, b: &str, t: f64) {
+    let (Some(i), Some(j)) = (
+        tracks.tracks.iter().position(|x| x.id == a),
+        tracks.tracks.iter().position(|x| x.id == b),
+    ) else {
+        return;
+    };
+    if i == j {
+        return;
+    }
+    let cut = |pts: &[TrackPoint]| pts.partition_point(|p| p.t <= t);
+    let (ki, kj) = (cut(&tracks.tracks[i].points), cut(&tracks.tracks[j].points));
+    let tail_i = tracks.tracks[i].points.split_off(ki);
+    let tail_j = tracks.tracks[j].points.split_off(kj);
+    tracks.tracks[i].points.extend(tail_j);
+    tracks.tracks[j].points.extend(tail_i);
 }
 
 /// The assignment of [`assign`], solved separately on each connected part of the gating
