@@ -243,6 +243,131 @@ struct Encounter {
     t_out: f64,
 }
 
+/// Samples of one identity this far apart or more are a gap it was joined across, seconds.
+const GAP_S: f64 = 0.5;
+
+/// One identity's gap: its last sample before and its first after, by index (`None` before its
+/// first sample or after its last).
+#[derive(Debug, Clone, Copy)]
+struct Gap {
+    /// Index of the last sample before the gap.
+    before: Option<usize>,
+    /// Index of the first sample after it.
+    after: Option<usize>,
+    /// The gap's span, seconds (infinite on the open side).
+    from: f64,
+    to: f64,
+}
+
+/// The gaps of an identity (samples [`GAP_S`] or more apart), with the open spans before its
+/// first sample and after its last when `open_ends`.
+fn gaps(pts: &[TrackPoint], open_ends: bool) -> Vec<Gap> {
+    let mut out = Vec::new();
+    let (Some(first), Some(last)) = (pts.first(), pts.last()) else {
+        return out;
+    };
+    if open_ends {
+        out.push(Gap {
+            before: None,
+            after: Some(0),
+            from: f64::NEG_INFINITY,
+            to: first.t,
+        });
+    }
+    for (k, w) in pts.windows(2).enumerate() {
+        if w[1].t - w[0].t >= GAP_S {
+            out.push(Gap {
+                before: Some(k),
+                after: Some(k + 1),
+                from: w[0].t,
+                to: w[1].t,
+            });
+        }
+    }
+    if open_ends {
+        out.push(Gap {
+            before: Some(pts.len() - 1),
+            after: None,
+            from: last.t,
+            to: f64::INFINITY,
+        });
+    }
+    out
+}
+
+/// Where two identities were both unseen at once, the other way of joining them across it is
+/// an alternative the motion may decide by little: two neighbours hidden together through a
+/// manoeuvre come back close, with similar velocities, and the joins could as well be crossed.
+/// For each gap of one identity and each gap (or the time before its first or after its last
+/// sample) of another that overlaps it, the joins as made are weighed against the crossed ones
+/// (each end continued by the other's return; an end with no return is a drone that left, a
+/// return with no end a new drone, each at [`LinkSettings::new_cost`]); where the crossed joins
+/// are within [`OPEN_ENCOUNTER_LOG_ODDS`] of those made, the pair is left open, with the time
+/// after which exchanging the two identities' samples crosses them.
+pub fn open_gaps(identities: &[Vec<TrackPoint>], settings: &LinkSettings) -> Vec<OpenEncounter> {
+    let noise_var = settings.noise_m * settings.noise_m;
+    let end_at =
+        |pts: &[TrackPoint], k: Option<usize>| k.and_then(|k| fit(&pts[..=k], true, noise_var));
+    let start_at =
+        |pts: &[TrackPoint], k: Option<usize>| k.and_then(|k| fit(&pts[k..], false, noise_var));
+    // A join's cost against leaving its two sides apart; `None` when the model refuses it.
+    let joined = |end: Option<EndState>, start: Option<EndState>| -> Option<f64> {
+        match (end, start) {
+            (Some(e), Some(s)) => {
+                if s.t - e.t > settings.max_gap_s {
+                    return None;
+                }
+                let (d2, cost) = join(&e, &s, settings);
+                (d2 <= settings.gate).then_some(cost - settings.new_cost)
+            }
+            _ => Some(0.0),
+        }
+    };
+    let all: Vec<Vec<Gap>> = identities.iter().map(|p| gaps(p, true)).collect();
+    let mut out = Vec::new();
+    for (a, pa) in identities.iter().enumerate() {
+        for ga in all[a]
+            .iter()
+            .filter(|g| g.before.is_some() && g.after.is_some())
+        {
+            let (ea, sa) = (end_at(pa, ga.before), start_at(pa, ga.after));
+            let Some(keep_a) = joined(ea, sa) else {
+                continue;
+            };
+            for (b, pb) in identities.iter().enumerate() {
+                if b == a {
+                    continue;
+                }
+                for gb in &all[b] {
+                    let real = gb.before.is_some() && gb.after.is_some();
+                    if (real && b < a) || gb.from >= ga.to || ga.from >= gb.to {
+                        continue;
+                    }
+                    let (eb, sb) = (end_at(pb, gb.before), start_at(pb, gb.after));
+                    let Some(keep_b) = joined(eb, sb) else {
+                        continue;
+                    };
+                    let (Some(cross_a), Some(cross_b)) = (joined(ea, sb), joined(eb, sa)) else {
+                        continue;
+                    };
+                    // Costs are −2 ln of densities: the log odds of the crossed joins.
+                    let against = ((cross_a + cross_b) - (keep_a + keep_b)) / 2.0;
+                    if against.abs() < OPEN_ENCOUNTER_LOG_ODDS {
+                        out.push(OpenEncounter {
+                            a,
+                            b,
+                            t: ga.from.max(gb.from),
+                            against,
+                        });
+                    }
+                }
+            }
+        }
+    }
+    out.sort_by(|x, y| x.t.total_cmp(&y.t));
+    out
+}
+
 /// Samples this far apart in time belong to one encounter, seconds.
 const ENCOUNTER_JOIN_S: f64 = 0.2;
 /// Least samples on each side of an encounter to fit the motion there.
@@ -311,7 +436,8 @@ pub struct OpenEncounter {
     /// decision.
     pub t: f64,
     /// The natural log of the odds the motion model (with the tracker's own choice as prior)
-    /// gives against undoing the decision, ≥ 0.
+    /// gives against undoing the decision (below 0 where the motion alone would undo it, but
+    /// the optimal assignment of all joins chose otherwise).
     pub against: f64,
 }
 
@@ -395,4 +521,47 @@ pub fn repair_encounters(
         }
     }
     (swapped, open)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settings() -> LinkSettings {
+        LinkSettings {
+            max_gap_s: 10.0,
+            gate: 16.0,
+            drift_m: 0.1,
+            noise_m: 0.01,
+            new_cost: 20.0,
+        }
+    }
+
+    /// A drone flying from `(x, y)` at `(vx, vy)` m/s, seen at 10 Hz except between 10 and 13 s.
+    fn flight(x: f64, y: f64, vx: f64, vy: f64) -> Vec<TrackPoint> {
+        (0..200)
+            .map(|k| f64::from(k) / 10.0)
+            .filter(|t| !(10.0 < *t && *t < 13.0))
+            .map(|t| TrackPoint {
+                t,
+                x: x + vx * t,
+                y: y + vy * t,
+                z: 0.5,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn neighbours_hidden_together_are_left_open_and_far_ones_are_not() {
+        // Side by side, 10 cm apart, at the same velocity: the returns fit either way.
+        let close = [flight(0.0, 0.0, 0.3, 0.0), flight(0.0, 0.1, 0.3, 0.0)];
+        let open = open_gaps(&close, &settings());
+        assert_eq!(open.len(), 1, "{open:?}");
+        assert_eq!((open[0].a, open[0].b), (0, 1));
+        assert!((open[0].t - 10.0).abs() < 1e-9, "{open:?}");
+        assert!(open[0].against.abs() < 1.0, "{open:?}");
+        // Two metres apart: crossing the joins would need a jump no motion explains.
+        let far = [flight(0.0, 0.0, 0.3, 0.0), flight(0.0, 2.0, 0.3, 0.0)];
+        assert!(open_gaps(&far, &settings()).is_empty());
+    }
 }

@@ -14,7 +14,7 @@
 //! uncertainty grows more slowly. Only confirmed tracks are output, with the detections they were
 //! given (not the predictions).
 
-use crate::link::{LinkSettings, link, new_drone_cost, repair_encounters};
+use crate::link::{LinkSettings, link, new_drone_cost, open_gaps, repair_encounters};
 use crate::params::Params;
 use crate::tracks::{Detections, Track, TrackPoint, Tracks};
 
@@ -453,7 +453,8 @@ pub fn track_with_open(
         .collect();
     // Two detections closer than this can each fall within the other's gate.
     let ambiguous_m = params.track_noise_m * (2.0 * params.track_gate).sqrt();
-    let (swaps, open) = repair_encounters(&mut identities, ambiguous_m, &settings);
+    let (swaps, mut open) = repair_encounters(&mut identities, ambiguous_m, &settings);
+    open.extend(open_gaps(&identities, &settings));
     let mut order: Vec<usize> = (0..identities.len()).collect();
     let first = |p: &[TrackPoint]| p.first().map_or(0.0, |f| f.t);
     order.sort_by(|&a, &b| first(&identities[a]).total_cmp(&first(&identities[b])));
