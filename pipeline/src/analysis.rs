@@ -577,7 +577,8 @@ pub fn settle_encounters(
     params: &Params,
     cancel: Cancel<'_>,
 ) -> Result<usize, Cancelled> {
-    if open.is_empty() || tracks.tracks.len() < 3 {
+    // A flight over the budget is refused by the analysis; it is not inferred here first.
+    if open.is_empty() || tracks.tracks.len() < 3 || check_budget(tracks, params).is_err() {
         return Ok(0);
     }
     let mut list: Vec<crate::track::Encounter> = open.to_vec();
