@@ -114,7 +114,7 @@ fn open(input: Input<'_>) -> Result<Opened<'_>, InputError> {
         Input::File(path) => {
             let file = std::fs::File::open(path)?;
             let mut head = [0u8; 512];
-            let n = ArchiveBytes::read_at(&file, 0, &mut head)?;
+            let n = file.read_full_at(0, &mut head)?;
             if is_archive(&head[..n]) {
                 Ok(Opened::Clip(Arc::new(file)))
             } else {

@@ -249,7 +249,7 @@ pub async fn store_upload(
         let unreadable = |e: std::io::Error| ApiError::Internal(format!("{}: {e}", path.display()));
         let file = std::fs::File::open(&path).map_err(unreadable)?;
         let mut head = [0u8; 512];
-        let n = ArchiveBytes::read_at(&file, 0, &mut head).map_err(unreadable)?;
+        let n = file.read_full_at(0, &mut head).map_err(unreadable)?;
         let sniffed = Format::sniff(&head[..n]);
         let format = match declared {
             Some(f) if f.kind() == "tracks" && is_archive(&head[..n]) => {

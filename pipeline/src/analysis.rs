@@ -606,11 +606,7 @@ pub fn settle_encounters(
             // Later encounters of either track now belong to the other.
             for later in &mut list[e + 1..] {
                 for k in [&mut later.a, &mut later.b] {
-                    if *k == a {
-                        k.clone_from(&b);
-                    } else if *k == b {
-                        k.clone_from(&a);
-                    }
+                    crate::link::exchanged(k, &a, &b);
                 }
             }
         }

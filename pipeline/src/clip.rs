@@ -344,6 +344,23 @@ pub trait ArchiveBytes: Send + Sync {
     /// # Errors
     /// The bytes cannot be read.
     fn read_at(&self, offset: u64, buf: &mut [u8]) -> std::io::Result<usize>;
+
+    /// Reads at `offset` until `buf` is full or the end; the count read (short only at the end).
+    ///
+    /// # Errors
+    /// The bytes cannot be read.
+    fn read_full_at(&self, offset: u64, buf: &mut [u8]) -> std::io::Result<usize> {
+        let mut n = 0;
+        while n < buf.len() {
+            match self.read_at(offset + n as u64, &mut buf[n..]) {
+                Ok(0) => break,
+                Ok(k) => n += k,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(n)
+    }
 }
 
 impl ArchiveBytes for Vec<u8> {
@@ -499,10 +516,11 @@ fn scan(bytes: Arc<dyn ArchiveBytes>, limits: ClipLimits) -> Result<Scanned, Cli
     let mut small = BTreeMap::new();
     let mut images = BTreeMap::new();
     let mut head = [0u8; 512];
-    let mut at = At::new(bytes.clone())?;
-    let head_len = read_full(&mut at, &mut head).map_err(|e| ClipError::Read(e.to_string()))?;
+    let head_len = bytes
+        .read_full_at(0, &mut head)
+        .map_err(|e| ClipError::Read(e.to_string()))?;
     let head = &head[..head_len];
-    at.pos = 0;
+    let at = At::new(bytes.clone())?;
     let mut data = Vec::new();
     if head.starts_with(b"PK\x03\x04") || head.starts_with(b"PK\x05\x06") {
         let mut zip = zip::ZipArchive::new(at).map_err(|e| ClipError::Damaged(e.to_string()))?;
@@ -570,10 +588,9 @@ fn scan(bytes: Arc<dyn ArchiveBytes>, limits: ClipLimits) -> Result<Scanned, Cli
             None,
         )
     };
-    let tar_error = |e: std::io::Error| match failed.borrow().clone() {
-        Some(why) => ClipError::Read(why),
-        None => ClipError::Damaged(e.to_string()),
-    };
+    // A spool that could not be written is told apart from a damaged archive.
+    let or_spool = |e: ClipError| failed.borrow().clone().map_or(e, ClipError::Read);
+    let tar_error = |e: std::io::Error| or_spool(ClipError::Damaged(e.to_string()));
     let mut tar = tar::Archive::new(reader);
     let list = tar.entries().map_err(tar_error)?;
     for entry in list {
@@ -591,12 +608,7 @@ fn scan(bytes: Arc<dyn ArchiveBytes>, limits: ClipLimits) -> Result<Scanned, Cli
             continue;
         }
         let offset = entry.raw_file_position();
-        budget
-            .read(&raw, &mut entry, &mut data)
-            .map_err(|e| match failed.borrow().clone() {
-                Some(why) => ClipError::Read(why),
-                None => e,
-            })?;
+        budget.read(&raw, &mut entry, &mut data).map_err(or_spool)?;
         if gz {
             budget.ratio("the gzip stream", budget.total, compressed.get())?;
         }
@@ -616,20 +628,6 @@ fn scan(bytes: Arc<dyn ArchiveBytes>, limits: ClipLimits) -> Result<Scanned, Cli
         images,
         store,
     })
-}
-
-/// Reads until `buf` is full or the end; the count read.
-fn read_full(reader: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {
-    let mut n = 0;
-    while n < buf.len() {
-        match reader.read(&mut buf[n..]) {
-            Ok(0) => break,
-            Ok(k) => n += k,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(e),
-        }
-    }
-    Ok(n)
 }
 
 /// The frame number and side of a frame entry; `None` for an entry outside `left/` and
@@ -860,14 +858,11 @@ impl Images {
             (Store::Tar(bytes), Place::Tar { offset, len }) => {
                 let len = usize::try_from(len.min(self.cap)).map_err(|e| damaged(e.to_string()))?;
                 self.buf.resize(len, 0);
-                let mut n = 0;
-                while n < len {
-                    match bytes.read_at(offset + n as u64, &mut self.buf[n..]) {
-                        Ok(0) => return Err(damaged("the archive ends inside it".to_string())),
-                        Ok(k) => n += k,
-                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                        Err(e) => return Err(damaged(e.to_string())),
-                    }
+                let n = bytes
+                    .read_full_at(offset, &mut self.buf)
+                    .map_err(|e| damaged(e.to_string()))?;
+                if n < len {
+                    return Err(damaged("the archive ends inside it".to_string()));
                 }
             }
             _ => return Err(damaged("not in this clip's archive".to_string())),

@@ -425,13 +425,14 @@ fn encounters(identities: &[Vec<TrackPoint>], within_m: f64) -> Vec<Encounter> {
 }
 
 /// An encounter the motion model decided by little: the two identities' futures after `t`
-/// may as well be the other way round.
+/// may as well be the other way round. The identities are indices of those repaired here, or
+/// names once they are tracks ([`crate::track::Encounter`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct OpenEncounter {
-    /// One identity (an index of the identities repaired).
-    pub a: usize,
+pub struct OpenEncounter<Id = usize> {
+    /// One identity.
+    pub a: Id,
     /// The other.
-    pub b: usize,
+    pub b: Id,
     /// The end of the encounter: exchanging the two identities' samples after it undoes the
     /// decision.
     pub t: f64,
@@ -439,6 +440,23 @@ pub struct OpenEncounter {
     /// gives against undoing the decision (below 0 where the motion alone would undo it, but
     /// the optimal assignment of all joins chose otherwise).
     pub against: f64,
+}
+
+/// Exchanges the samples of `x` and `y` after `t`: each continues along the other's path.
+pub fn exchange_tails(x: &mut Vec<TrackPoint>, y: &mut Vec<TrackPoint>, t: f64) {
+    let tail_x = x.split_off(x.partition_point(|p| p.t <= t));
+    let tail_y = y.split_off(y.partition_point(|p| p.t <= t));
+    x.extend(tail_y);
+    y.extend(tail_x);
+}
+
+/// `k` renamed after `a` and `b` exchanged their futures: `a` is now `b`, and `b` is `a`.
+pub fn exchanged<Id: PartialEq + Clone>(k: &mut Id, a: &Id, b: &Id) {
+    if k == a {
+        k.clone_from(b);
+    } else if k == b {
+        k.clone_from(a);
+    }
 }
 
 /// Encounters whose decision the motion gives odds under this natural log against undoing are
@@ -497,25 +515,15 @@ pub fn repair_encounters(
             });
         }
         if swap < keep - ENCOUNTER_PRIOR_D2 {
-            let (ka, kb) = (
-                identities[a].partition_point(|p| p.t <= t_out),
-                identities[b].partition_point(|p| p.t <= t_out),
-            );
-            let tail_a = identities[a].split_off(ka);
-            let tail_b = identities[b].split_off(kb);
-            identities[a].extend(tail_b);
-            identities[b].extend(tail_a);
+            let Ok([x, y]) = identities.get_disjoint_mut([a, b]) else {
+                continue;
+            };
+            exchange_tails(x, y, t_out);
             swapped += 1;
             // Later encounters of either identity now belong to the other.
-            for later in &mut list[e + 1..] {
-                if later.t_in > t_out {
-                    for k in [&mut later.a, &mut later.b] {
-                        if *k == a {
-                            *k = b;
-                        } else if *k == b {
-                            *k = a;
-                        }
-                    }
+            for later in list[e + 1..].iter_mut().filter(|l| l.t_in > t_out) {
+                for k in [&mut later.a, &mut later.b] {
+                    exchanged(k, &a, &b);
                 }
             }
         }

@@ -14,7 +14,9 @@
 //! uncertainty grows more slowly. Only confirmed tracks are output, with the detections they were
 //! given (not the predictions).
 
-use crate::link::{LinkSettings, link, new_drone_cost, open_gaps, repair_encounters};
+use crate::link::{
+    LinkSettings, OpenEncounter, exchange_tails, link, new_drone_cost, open_gaps, repair_encounters,
+};
 use crate::params::Params;
 use crate::tracks::{Detections, Track, TrackPoint, Tracks};
 
@@ -496,21 +498,11 @@ pub fn track_with_open(
     (tracks, stats, open)
 }
 
-/// An encounter of two output tracks that the motion decided by little (see
-/// [`crate::link::OpenEncounter`]): tracks `a` and `b` after `t` may as well be exchanged.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Encounter {
-    /// One track's id.
-    pub a: String,
-    /// The other's.
-    pub b: String,
-    /// Exchanging the two tracks' points after this time undoes the decision, seconds.
-    pub t: f64,
-    /// The natural log of the odds the motion gives against undoing it.
-    pub against: f64,
-}
+/// An encounter of two output tracks, by id, that the motion decided by little (see
+/// [`OpenEncounter`]): tracks `a` and `b` after `t` may as well be exchanged.
+pub type Encounter = OpenEncounter<String>;
 
-/// Tracks `a` and `b` exchange their points after `t`.
+/// Tracks `a` and `b` exchange their points after `t` (nothing, unless both are there).
 pub fn exchange_after(tracks: &mut Tracks, a: &str, b: &str, t: f64) {
     let (Some(i), Some(j)) = (
         tracks.tracks.iter().position(|x| x.id == a),
@@ -518,15 +510,9 @@ pub fn exchange_after(tracks: &mut Tracks, a: &str, b: &str, t: f64) {
     ) else {
         return;
     };
-    if i == j {
-        return;
+    if let Ok([x, y]) = tracks.tracks.get_disjoint_mut([i, j]) {
+        exchange_tails(&mut x.points, &mut y.points, t);
     }
-    let cut = |pts: &[TrackPoint]| pts.partition_point(|p| p.t <= t);
-    let (ki, kj) = (cut(&tracks.tracks[i].points), cut(&tracks.tracks[j].points));
-    let tail_i = tracks.tracks[i].points.split_off(ki);
-    let tail_j = tracks.tracks[j].points.split_off(kj);
-    tracks.tracks[i].points.extend(tail_j);
-    tracks.tracks[j].points.extend(tail_i);
 }
 
 /// The assignment of [`assign`], solved separately on each connected part of the gating
