@@ -909,24 +909,30 @@ fn a_meshs_links_at_one_hop_from_a_fixed_leader_are_inferred_from_where_the_dron
     );
 }
 
+/// The flight of `cfg`, analysed: a star, without a false link.
+fn a_star_without_false_links(cfg: &SimConfig) -> Report {
+    let (r, ev) = check(cfg);
+    let seed = cfg.seed;
+    assert_eq!(
+        r.verdict.topology,
+        Topology::Star,
+        "seed {seed}: {:?}",
+        r.verdict
+    );
+    assert!(ev.edges.precision >= 0.99, "seed {seed}: {:?}", ev.edges);
+    r
+}
+
 #[test]
 fn hops_that_vary_widely_are_learned_whole_and_a_star_stays_a_star() {
     // Per-hop delays anywhere in 0.4–1.6 s: the first hop after the hub is short, and a window
     // learned from it alone stops near 1 s, handing the late leaves to siblings (a mesh). The
     // wider start explains the flight better with fewer links, and is kept.
     for seed in [1, 3, 10, 11] {
-        let cfg = SimConfig {
+        let r = a_star_without_false_links(&SimConfig {
             delay: DelaySpec::uniform(1.0, 0.6),
             ..flight(TopologySpec::Star, 9, seed)
-        };
-        let (r, ev) = check(&cfg);
-        assert_eq!(
-            r.verdict.topology,
-            Topology::Star,
-            "seed {seed}: {:?}",
-            r.verdict
-        );
-        assert!(ev.edges.precision >= 0.99, "seed {seed}: {:?}", ev.edges);
+        });
         assert!(r.delay.max_s >= 1.4, "seed {seed}: {:?}", r.delay);
     }
 }
@@ -982,4 +988,24 @@ fn a_pass_the_motion_decided_wrong_is_undone_by_the_manoeuvres_timing() {
     let undone = settle_encounters(&mut tracked, &[at(1e6)], &params, cancel).unwrap();
     assert_eq!(undone, 0);
     assert_eq!(tracked, swapped);
+}
+
+#[test]
+fn where_links_follow_distance_a_far_uncle_is_refused_and_a_near_second_parent_kept() {
+    // Led from its hub, a star with arms: an arm's tip fits, by the timing, a drone a hop from
+    // the hub that is not its parent nearly as well as its own (the two turn within a jitter
+    // of each other). That drone flies on another arm, far off, and the distance says no.
+    for seed in [4, 11, 20] {
+        a_star_without_false_links(&flight(TopologySpec::StarArms, 9, seed));
+    }
+    // Led always from drone 1, a mesh: a drone's second parent, a hop from the leader like its
+    // first, carries few manoeuvres; it flies near, and is kept.
+    let cfg = SimConfig {
+        initiator: InitiatorSpec::Fixed("1".into()),
+        ..flight(TopologySpec::Mesh, 9, 17)
+    };
+    let (r, ev) = check(&cfg);
+    assert_eq!(r.verdict.topology, Topology::Mesh, "{:?}", r.verdict);
+    assert!(ev.edges.precision >= 0.99, "{:?}", ev.edges);
+    assert!(ev.edges.recall >= 0.7, "{:?}", ev.edges);
 }

@@ -873,7 +873,21 @@ fn weigh_links(
         .map(|(&k, _)| k)
         .collect();
     extra.sort_unstable();
-    let found = cascades.search(&start, &extra, cancel)?;
+    // Where the swarm's links follow distance, a pair's prior moves with how far apart its
+    // drones fly ([`crate::spatial`], learned from the pairs the timing labels under the
+    // carried links): a second parent flies near its drone, a tree's uncle, which the timing
+    // may fit as well, mostly does not.
+    let distances = std::cell::OnceCell::new();
+    let distances = || distances.get_or_init(|| pair_distances(episodes, &graph.nodes, positions));
+    let nearness = match extra.is_empty() {
+        true => None,
+        false => distance_prior(&cascades, &start, distances()),
+    };
+    let shift = |a: usize, b: usize| match &nearness {
+        Some(prior) => distances()[a][b].map_or(0.0, |d| prior.log_ratio(d)),
+        None => 0.0,
+    };
+    let found = cascades.search(&start, &extra, &shift, cancel)?;
     let links: Vec<(usize, usize)> = found.iter().map(|f| f.0).collect();
     let carried = cascades.carried(&links);
     let mut edges = Vec::new();
@@ -899,8 +913,17 @@ fn weigh_links(
             basis: if c.count > 0 {
                 CARRIED.to_string()
             } else {
-                "inferred: the timing of every manoeuvre fits it better with it than without"
-                    .to_string()
+                let place = match (&nearness, distances()[a][b]) {
+                    (Some(_), Some(d)) if shift(a, b).abs() >= 0.5 => format!(
+                        ", and they fly {d:.1} m apart, {} for a linked pair here",
+                        if shift(a, b) > 0.0 { "near" } else { "far" }
+                    ),
+                    _ => String::new(),
+                };
+                format!(
+                    "inferred: the timing of every manoeuvre fits it better with it than \
+                     without{place}"
+                )
             },
         });
     }
@@ -934,19 +957,10 @@ fn weigh_links(
     // Whether the closing pair flies as near as linked pairs do, where links follow distance
     // (learned only when there is a path to close: it weighs every pair).
     let learned = std::cell::OnceCell::new();
-    let learn = || {
-        learned.get_or_init(|| {
-            let distances = pair_distances(episodes, &graph.nodes, positions);
-            let prior = distance_prior(&cascades, &links, &distances);
-            (distances, prior)
-        })
-    };
-    let spatial = |a: usize, b: usize| {
-        let (distances, prior) = learn();
-        match (prior, distances[active[a]][active[b]]) {
-            (Some(p), Some(d)) => p.log_ratio(d),
-            _ => 0.0,
-        }
+    let learn = || learned.get_or_init(|| distance_prior(&cascades, &links, distances()));
+    let spatial = |a: usize, b: usize| match (learn(), distances()[active[a]][active[b]]) {
+        (Some(p), Some(d)) => p.log_ratio(d),
+        _ => 0.0,
     };
     if let Some(c) = ring_closure(&sub, active.len(), &local_links, &spatial) {
         let (a, b) = (active[c.ends.0], active[c.ends.1]);
@@ -972,7 +986,7 @@ fn weigh_links(
                 c.survival_ll
             )
         };
-        let place = match learn().0[a][b] {
+        let place = match distances()[a][b] {
             Some(d) if c.spatial_ll.abs() >= 0.5 => format!(
                 "; they fly {d:.1} m apart, {} for a linked pair here (the distance weighs {:.1}:1 {} the link)",
                 if c.spatial_ll > 0.0 { "near" } else { "far" },

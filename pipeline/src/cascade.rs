@@ -53,11 +53,17 @@
 //! likeliest carrier often enough (a mesh drone that hears from two drones of the previous
 //! hop is first reached by each in turn, and the attribution's per-drone parent weights hand
 //! most wins to one). They are sought only where the shortest hop is three turn-time spreads
-//! long (`analysis::weigh_links`). A tree's uncle is refused by its survival evidence: in the manoeuvres
-//! where it turned well before the true parent, its message would have arrived first. The
-//! search does not try every pair: a sibling (two drones one hop from the same parent) turns
-//! within a jitter of the other, which timing cannot tell from a link, and the sparse prior
-//! keeps it out.
+//! long (`analysis::weigh_links`). A tree's uncle is refused by its survival evidence: in the
+//! manoeuvres where it turned well before the true parent, its message would have arrived
+//! first. Where the uncle and the parent turn within a jitter of each other in every
+//! manoeuvre, though, the uncle fits the timing about as well as a second parent does, and the
+//! timing's verdict on it is a few nats either way. So, where the swarm's links follow
+//! distance, each pair's prior log-odds is moved by what its drones' distance says
+//! ([`crate::spatial`], learned from the pairs the timing labels under the carried links, and
+//! zero where links do not follow distance): a second parent flies near the drone it reaches,
+//! an uncle on another branch mostly does not. The search does not try every pair: a sibling
+//! (two drones one hop from the same parent) turns within a jitter of the other, which timing
+//! cannot tell from a link, and the sparse prior keeps it out.
 //!
 //! ## Links that never carry a first arrival
 //! With one leader, a ring's closing link joins the two drones that turn last, at the same
@@ -439,16 +445,20 @@ impl Cascades {
 
     /// The link search: from `start`, the links that carried turns, toggles the link of best
     /// log-posterior gain among those and `extra` (candidates not in the graph at first) while
-    /// one gains. Returns the links with each one's posterior probability given the others, or
-    /// [`Cancelled`] once `cancel` is raised (looked at before every change).
+    /// one gains. Each pair's prior log-odds, [`Cascades::link_log_odds`], is moved by
+    /// `shift(a, b)` (what the pair's distance says, where links follow distance; zero for a
+    /// flat prior). Returns the links with each one's posterior probability given the others,
+    /// or [`Cancelled`] once `cancel` is raised (looked at before every change).
     pub(crate) fn search(
         &self,
         start: &[(usize, usize)],
         extra: &[(usize, usize)],
+        shift: &dyn Fn(usize, usize) -> f64,
         cancel: Cancel<'_>,
     ) -> Result<Vec<WeighedLink>, Cancelled> {
         let n = self.n;
-        let odds = self.link_log_odds();
+        let base_odds = self.link_log_odds();
+        let odds_of = |a: usize, b: usize| base_odds + shift(a, b);
         let mut adj = adjacency(n, start);
         let mut candidates: Vec<(usize, usize)> = start
             .iter()
@@ -466,6 +476,7 @@ impl Cascades {
         // Net gain of toggling each candidate: likelihood change plus the prior's.
         let net = |adj: &[BTreeSet<usize>], (a, b): (usize, usize)| {
             let g = self.toggle_gain(adj, a, b);
+            let odds = odds_of(a, b);
             if adj[a].contains(&b) {
                 g - odds
             } else {
@@ -502,7 +513,7 @@ impl Cascades {
             for &b in &adj[a] {
                 if a < b {
                     // Removing it would lose `−toggle_gain`; with the prior, its posterior.
-                    let keep = -self.toggle_gain(&adj, a, b) + odds;
+                    let keep = -self.toggle_gain(&adj, a, b) + odds_of(a, b);
                     out.push(((a, b), sigmoid(keep)));
                 }
             }
@@ -705,7 +716,7 @@ pub(crate) mod tests {
 
         let without = Cascades::new(&episodes, &nodes, model);
         let kept: Vec<(usize, usize)> = without
-            .search(&start, &[], Cancel::NEVER)
+            .search(&start, &[], &|_, _| 0.0, Cancel::NEVER)
             .unwrap()
             .iter()
             .map(|l| l.0)
@@ -717,7 +728,9 @@ pub(crate) mod tests {
 
         let mut with = Cascades::new(&episodes, &nodes, model);
         with.impute_missed(&start);
-        let found = with.search(&start, &[], Cancel::NEVER).unwrap();
+        let found = with
+            .search(&start, &[], &|_, _| 0.0, Cancel::NEVER)
+            .unwrap();
         let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
         assert!(!kept.contains(&uncle), "the uncle stays: {found:?}");
         for link in &truth {
@@ -768,7 +781,7 @@ pub(crate) mod tests {
         let mut cascades = Cascades::new(&episodes, &nodes, model);
         cascades.impute_missed(&start);
         let found = cascades
-            .search(&start, &[(2, 3), (2, 4)], Cancel::NEVER)
+            .search(&start, &[(2, 3), (2, 4)], &|_, _| 0.0, Cancel::NEVER)
             .unwrap();
         let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
         assert!(

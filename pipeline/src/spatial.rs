@@ -21,18 +21,26 @@
 //! nothing.
 //!
 //! It weighs the closing link of a chain ([`crate::cascade::ring_closure`]), which the chain's
-//! shape names, and, once the timing has called the graph a mesh led always from one drone,
-//! that mesh's pairs at the same hop from the leader (`analysis::add_silent_mesh_links`).
-//! Weighing every pair the timing leaves open by it before the verdict was measured and
-//! refused: in rings and trees laid out by formation, the open pairs that fly near each other
-//! (two drones a hop from the leader, two siblings) are mostly not linked, and the verdicts of
-//! fixed-leader rings and trees fell by 8–33 points for 17 gained on fixed-leader meshes.
-//! Distance alone cannot tell a mesh's silent links from a tree's near siblings; the mesh's
-//! second parents, which the timing does show, can.
+//! shape names; the second parents the attribution proposes, whose timing can be a few nats
+//! either way (the link search's prior, `analysis::weigh_links`); and, once the timing has
+//! called the graph a mesh led always from one drone, that mesh's pairs at the same hop from
+//! the leader (`analysis::add_silent_mesh_links`). Weighing every pair the timing leaves open
+//! by it before the verdict was measured and refused: in rings and trees laid out by
+//! formation, the open pairs that fly near each other (two drones a hop from the leader, two
+//! siblings) are mostly not linked, and the verdicts of fixed-leader rings and trees fell by
+//! 8–33 points for 17 gained on fixed-leader meshes. Distance alone cannot tell a mesh's
+//! silent links from a tree's near siblings; the mesh's second parents, which the timing does
+//! show, can, and distance then tells a near second parent from an uncle on another branch.
+//!
+//! Labelling a pair weighs its timing over every manoeuvre. Every link is labelled, and up to
+//! [`MAX_UNLINKED_WEIGHED`] of the other pairs, an even share of them beyond: dropping a fixed
+//! share of the unlinked pairs moves the fitted log-odds and the labelled share alike, so the
+//! ratio stays.
 
 use crate::cascade::{Cascades, adjacency, sigmoid};
 use crate::episodes::Episode;
 use crate::graph::{Positions, dist};
+use crate::par;
 
 /// Prior standard deviation of the slope of the link log-odds per standard deviation of the
 /// pairs' log-distance: a one-sd nearer pair is a priori anything from a third to three times
@@ -48,6 +56,11 @@ pub const MIN_LABELLED: usize = 3;
 /// to add (its messages would have arrived before its drones turned).
 pub const TIMING_EVIDENCE: f64 = 1.0;
 
+/// Most pairs without a link whose timing is weighed for a label: plenty for two parameters,
+/// and every pair of a swarm of up to 64 drones; beyond, an even share of them (a 200-drone
+/// swarm has 19 900 pairs, each weighed over every manoeuvre).
+pub const MAX_UNLINKED_WEIGHED: usize = 2048;
+
 /// The distance prior learned from the pairs the timing labels under the graph `links`;
 /// `None` when the labels are too few to learn from.
 pub(crate) fn distance_prior(
@@ -57,24 +70,36 @@ pub(crate) fn distance_prior(
 ) -> Option<DistancePrior> {
     let n = distances.len();
     let adj = adjacency(n, links);
-    let mut labelled = Vec::new();
+    // The pairs that turned together at least once, links first.
+    let mut pairs: Vec<(usize, usize, f64, bool)> = Vec::new();
     for (a, row) in distances.iter().enumerate() {
         for (b, d) in row.iter().enumerate().skip(a + 1) {
-            let Some(d) = *d else {
-                continue;
-            };
-            if cascades.lead(a, b).together == 0 {
-                continue;
-            }
-            let linked = adj[a].contains(&b);
-            // Toggling a link loses what it gained: the evidence for one is `−gain`.
-            let gain = cascades.toggle_gain(&adj, a, b);
-            let evidence = if linked { -gain } else { gain };
-            if evidence.abs() >= TIMING_EVIDENCE && linked == (evidence > 0.0) {
-                labelled.push((d, linked));
+            if let Some(d) = *d
+                && cascades.lead(a, b).together > 0
+            {
+                pairs.push((a, b, d, adj[a].contains(&b)));
             }
         }
     }
+    let unlinked = pairs.iter().filter(|p| !p.3).count();
+    // Every link, and an even share of the other pairs (see the module doc).
+    let stride = unlinked.div_ceil(MAX_UNLINKED_WEIGHED).max(1);
+    let mut seen = 0usize;
+    pairs.retain(|p| {
+        seen += usize::from(!p.3);
+        p.3 || (seen - 1).is_multiple_of(stride)
+    });
+    let work = pairs.len() * cascades.len();
+    let labelled: Vec<(f64, bool)> =
+        par::map_on(par::cores_for(work), &pairs, |&(a, b, d, linked)| {
+            // Toggling a link loses what it gained: the evidence for one is `−gain`.
+            let gain = cascades.toggle_gain(&adj, a, b);
+            let evidence = if linked { -gain } else { gain };
+            (evidence.abs() >= TIMING_EVIDENCE && linked == (evidence > 0.0)).then_some((d, linked))
+        })
+        .into_iter()
+        .flatten()
+        .collect();
     DistancePrior::fit(&labelled)
 }
 
