@@ -5,7 +5,7 @@
 //! callback and checking a cancellation flag between stages. Each stage is also a function of
 //! its own module, callable alone.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::atomic::AtomicBool;
 
 use crate::cancel::{Cancel, Cancelled};
@@ -714,8 +714,8 @@ const SILENT_BASIS: &str = "inferred: same hop from the leader";
 /// Where the verdict is a mesh and every manoeuvre started at one drone, the links between
 /// drones at the same hop from it that no manoeuvre can show first (see [`crate::spatial`]):
 /// each pair the timing leaves open (its link would not have delivered before either turned)
-/// is weighed by how far the swarm's links follow distance, against the cascade's prior of a
-/// link beyond a spanning tree, and kept when it is likelier than not. Only a mesh: in a tree
+/// is weighed by how far the swarm's links follow distance, against the prior its own second
+/// parents give such a link ([`same_hop_log_odds`]), and kept when it is likelier than not. Only a mesh: in a tree
 /// or a ring laid out by formation, near drones at the same hop are mostly not linked, and
 /// distance cannot tell those apart; a mesh's second parents have already shown links beyond
 /// a tree. Where links do not follow distance, the distance weighs nothing and no link is
@@ -753,7 +753,7 @@ fn add_silent_mesh_links(graph: &mut CommGraph, episodes: &[Episode], positions:
             open.push((a, b, d, prior.log_ratio(d) + timing));
         }
     }
-    let base = cascades.link_log_odds();
+    let (base, linked, pairs) = same_hop_log_odds(&hops, &adj, cascades.link_log_odds());
     let added: Vec<(usize, usize, f64, f64)> = open
         .iter()
         .map(|&(a, b, d, lr)| (a, b, sigmoid(base + lr), d))
@@ -761,10 +761,15 @@ fn add_silent_mesh_links(graph: &mut CommGraph, episodes: &[Episode], positions:
         .collect();
     if !added.is_empty() {
         graph.notes.push(format!(
-            "{} links between drones at the same hop from drone {who} were inferred from where the \
-             drones fly (links here follow distance): no manoeuvre started elsewhere, so such a \
-             link is never first",
-            added.len()
+            "{} between drones at the same hop from drone {who} {} inferred from where the \
+             drones fly (links here follow distance) and from how often a drone has a second \
+             parent ({linked} of {pairs} pairs one hop apart beyond a first parent are linked): \
+             no manoeuvre started elsewhere, so such a link is never first",
+            match added.len() {
+                1 => "1 link".to_string(),
+                k => format!("{k} links"),
+            },
+            if added.len() == 1 { "was" } else { "were" }
         ));
     }
     for (a, b, p, d) in added {
@@ -788,6 +793,50 @@ fn add_silent_mesh_links(graph: &mut CommGraph, episodes: &[Episode], positions:
             ),
         });
     }
+}
+
+/// Pseudo-pairs of the cascade's prior in [`same_hop_log_odds`]: the prior counts as much as two
+/// pairs seen, so a swarm with a handful of drones two hops out moves it a little and one with
+/// dozens decides it (one or four pairs gave the same `experiments` figures on seeds 101–112).
+const SAME_HOP_PRIOR_PAIRS: f64 = 2.0;
+
+/// The prior log-odds of a link between two drones at the same hop from a fixed leader, learned
+/// from this swarm's own links beyond a spanning tree: where the timing can show them.
+///
+/// A drone `h ≥ 2` hops out has, by the definition of a hop, a parent among the `n_{h−1}` drones
+/// one hop nearer; which of the other `n_{h−1} − 1` are linked to it too is a mesh's second
+/// parents, and those the timing shows (each carries the manoeuvres it delivers first). Where a
+/// swarm's links do not depend on the hops the leader happens to set, the share of those pairs
+/// that are linked is its link density, and the same density holds between drones at one hop,
+/// whose links the timing never shows. So the share, with `base` (the cascade's prior) counted
+/// as [`SAME_HOP_PRIOR_PAIRS`] pairs, is the prior for those links: a dense mesh lends its
+/// same-hop pairs its density, a sparse one keeps them at the cascade's prior or below it.
+/// Second parents the timing missed make the share smaller, uncles taken for second parents
+/// larger; where links do not follow distance, a higher prior lets weak distance evidence pass
+/// more often (the README's accuracy section has the figures).
+///
+/// Returns the log-odds with the pairs' count: linked, and in all.
+fn same_hop_log_odds(
+    hops: &[Option<usize>],
+    adj: &[BTreeSet<usize>],
+    base: f64,
+) -> (f64, usize, usize) {
+    let mut per_hop = vec![0usize; hops.iter().flatten().max().map_or(0, |&h| h + 1)];
+    for &h in hops.iter().flatten() {
+        per_hop[h] += 1;
+    }
+    let (mut linked, mut pairs) = (0usize, 0usize);
+    for (v, hop) in hops.iter().enumerate() {
+        let Some(h) = hop.filter(|&h| h >= 2) else {
+            continue;
+        };
+        let nearer = adj[v].iter().filter(|&&u| hops[u] == Some(h - 1)).count();
+        linked += nearer.saturating_sub(1);
+        pairs += per_hop[h - 1].saturating_sub(1);
+    }
+    let share = (linked as f64 + sigmoid(base) * SAME_HOP_PRIOR_PAIRS)
+        / (pairs as f64 + SAME_HOP_PRIOR_PAIRS);
+    ((share / (1.0 - share)).ln(), linked, pairs)
 }
 
 /// The graph's links as topology edges, leader first.
@@ -1225,6 +1274,42 @@ fn segments(
 mod tests {
     use super::*;
     use crate::turns::TurnEvent;
+
+    /// Leader 0; drones 1, 2, 3 a hop out; 4, 5, 6 two hops out, each with a parent among the
+    /// first three and, by `second`, links to others of them.
+    fn same_hop_prior_of(second: &[(usize, usize)], base: f64) -> f64 {
+        let mut links = vec![(0, 1), (0, 2), (0, 3), (1, 4), (2, 5), (3, 6)];
+        links.extend_from_slice(second);
+        let hops = [0, 1, 1, 1, 2, 2, 2].map(Some);
+        same_hop_log_odds(&hops, &adjacency(7, &links), base).0
+    }
+
+    #[test]
+    fn the_same_hop_prior_is_the_share_of_second_parents_among_the_pairs_one_hop_apart() {
+        let base = (0.12f64 / 0.88).ln();
+        let logit = |p: f64| (p / (1.0 - p)).ln();
+        // Six pairs could be second parents (two for each drone two hops out).
+        let expect =
+            |k: f64| logit((k + 0.12 * SAME_HOP_PRIOR_PAIRS) / (6.0 + SAME_HOP_PRIOR_PAIRS));
+        // None of them linked: below the cascade's prior.
+        let none = same_hop_prior_of(&[], base);
+        assert!((none - expect(0.0)).abs() < 1e-12, "{none}");
+        assert!(none < base);
+        // One linked in six: a sixth, above the prior's 0.12, still a link less likely than not.
+        let one = same_hop_prior_of(&[(2, 4)], base);
+        assert!((one - expect(1.0)).abs() < 1e-12, "{one}");
+        assert!(base < one && one < 0.0);
+        // Five of six: a dense mesh, whose same-hop pairs are likelier linked than not.
+        let dense = same_hop_prior_of(&[(2, 4), (3, 4), (1, 5), (3, 5), (1, 6)], base);
+        assert!((dense - expect(5.0)).abs() < 1e-12, "{dense}");
+        assert!(dense > 0.0);
+        // A leader and its first hop only: nothing learned, the cascade's prior stays.
+        let hops = [0, 1, 1].map(Some);
+        let (flat, linked, pairs) =
+            same_hop_log_odds(&hops, &adjacency(3, &[(0, 1), (0, 2)]), base);
+        assert_eq!((linked, pairs), (0, 0));
+        assert!((flat - base).abs() < 1e-12, "{flat}");
+    }
 
     /// A line of nine drones, 0–1–…–8, led from its middle drone 4, with per-hop delays
     /// uniform in [0.7, 1.3] s; drone `hidden`'s turn is left out of the episodes in `missed`.
