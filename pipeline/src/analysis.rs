@@ -654,8 +654,20 @@ fn infer_from(
     start_hi: f64,
 ) -> Result<(CommGraph, Verdict), Cancelled> {
     let mut graph = graph_with_start(episodes, drones, positions, params, cancel, start_hi)?;
-    weigh_links(&mut graph, episodes, positions, params, cancel)?;
+    let attributed = (graph.edges.clone(), graph.notes.clone(), graph.ring_closure);
+    weigh_links(&mut graph, episodes, positions, params, cancel, false)?;
     let verdict = verdict_of(&graph, episodes, params);
+    if verdict.topology == Topology::Mesh {
+        // A mesh's second parents that the attribution starved: searched for again among the
+        // pairs that explain some drone's turn better than its links do. The verdict stays
+        // what the first search gave (more candidates let a tree's uncle in as well).
+        let mut wider = graph.clone();
+        (wider.edges, wider.notes, wider.ring_closure) = attributed;
+        weigh_links(&mut wider, episodes, positions, params, cancel, true)?;
+        if verdict_of(&wider, episodes, params).topology == Topology::Mesh {
+            graph = wider;
+        }
+    }
     if verdict.topology == Topology::Mesh {
         add_silent_mesh_links(&mut graph, episodes, positions);
     }
@@ -892,6 +904,7 @@ fn weigh_links(
     positions: &Positions<'_>,
     params: &Params,
     cancel: Cancel<'_>,
+    with_fixes: bool,
 ) -> Result<(), Cancelled> {
     let (min_rate, min_support) = (params.edge_min_rate, params.edge_min_support);
     let mut cascades = Cascades::new(episodes, &graph.nodes, graph.model);
@@ -921,6 +934,18 @@ fn weigh_links(
         })
         .map(|(&k, _)| k)
         .collect();
+    // With `with_fixes`, also the pairs whose link would explain a drone's turn better than
+    // its links do, in the share and the count of their manoeuvres together that keep a
+    // carried link ([`Cascades::best_fixes`]).
+    if with_fixes && resolved {
+        let adj = adjacency(graph.nodes.len(), &start);
+        for ((a, b), count) in cascades.best_fixes(&adj) {
+            let (count, together) = (count as f64, cascades.lead(a, b).together as f64);
+            if count >= min_support && count >= min_rate * together && !extra.contains(&(a, b)) {
+                extra.push((a, b));
+            }
+        }
+    }
     extra.sort_unstable();
     // Where the swarm's links follow distance, a pair's prior moves with how far apart its
     // drones fly ([`crate::spatial`], learned from the pairs the timing labels under the

@@ -61,7 +61,12 @@
 //! distance, each pair's prior log-odds is moved by what its drones' distance says
 //! ([`crate::spatial`], learned from the pairs the timing labels under the carried links, and
 //! zero where links do not follow distance): a second parent flies near the drone it reaches,
-//! an uncle on another branch mostly does not. The search does not try every pair: a sibling
+//! an uncle on another branch mostly does not. Once the verdict is a mesh, the search runs a
+//! second time with more second parents: every pair whose link explains some drone's turn
+//! better than its links do, best among the links it lacks, in the share and the number of
+//! manoeuvres that keep a carried link ([`Cascades::best_fixes`]); the verdict stays the first search's, because a
+//! tree's uncle that turns within half a hop of the true parent in every manoeuvre is never
+//! refuted by survival, and more candidates let it in too. The search does not try every pair: a sibling
 //! (two drones one hop from the same parent) turns within a jitter of the other, which timing
 //! cannot tell from a link, and the sparse prior keeps it out.
 //!
@@ -376,6 +381,40 @@ impl Cascades {
             .map(|&(f, ln_s)| f * (total_ln_s - ln_s).exp())
             .sum();
         (self.unseen * total_ln_s.exp() + first).max(1e-300).ln()
+    }
+
+    /// Per pair of drones not linked in `adj`: in how many manoeuvres its link is the one that
+    /// would explain a drone's turn best of all the links it lacks, and better than the graph
+    /// does (a turn whose lag from every neighbour is off the delay law, or less likely than
+    /// from this drone). Only drones that turned within a delay window (and three blurs) of
+    /// the turn are tried.
+    pub(crate) fn best_fixes(&self, adj: &[BTreeSet<usize>]) -> HashMap<(usize, usize), usize> {
+        let mut fixes: HashMap<(usize, usize), usize> = HashMap::new();
+        let reach = self.model.hi + 3.0 * self.model.blur;
+        for (e, turns) in self.episodes.iter().enumerate() {
+            for (k, me) in turns.iter().enumerate().skip(1) {
+                if !me.seen {
+                    continue;
+                }
+                let v = me.node;
+                let now = self.node_ll(e, v, &adj[v], None, None);
+                let best = turns[..k]
+                    .iter()
+                    .filter(|p| p.node != v && !adj[v].contains(&p.node))
+                    .filter(|p| me.mid() - p.mid() <= reach)
+                    .map(|p| {
+                        let gain = self.node_ll(e, v, &adj[v], Some(p.node), None) - now;
+                        (p.node, gain)
+                    })
+                    .max_by(|a, b| a.1.total_cmp(&b.1));
+                if let Some((u, gain)) = best
+                    && gain > 0.0
+                {
+                    *fixes.entry(key(u, v)).or_default() += 1;
+                }
+            }
+        }
+        fixes
     }
 
     /// The log-posterior of the graph `links`, up to a constant: every turn's `ln L_v`, and
