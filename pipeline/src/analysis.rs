@@ -667,8 +667,6 @@ fn infer_from(
         if verdict_of(&wider, episodes, params).topology == Topology::Mesh {
             graph = wider;
         }
-    }
-    if verdict.topology == Topology::Mesh {
         add_silent_mesh_links(&mut graph, episodes, positions);
     }
     Ok((graph, verdict))
@@ -727,11 +725,12 @@ const SILENT_BASIS: &str = "inferred: same hop from the leader";
 /// drones at the same hop from it that no manoeuvre can show first (see [`crate::spatial`]):
 /// each pair the timing leaves open (its link would not have delivered before either turned)
 /// is weighed by how far the swarm's links follow distance, against the prior its own second
-/// parents give such a link ([`same_hop_log_odds`]), and kept when it is likelier than not. Only a mesh: in a tree
-/// or a ring laid out by formation, near drones at the same hop are mostly not linked, and
-/// distance cannot tell those apart; a mesh's second parents have already shown links beyond
-/// a tree. Where links do not follow distance, the distance weighs nothing and no link is
-/// added. The verdict stays what the timing gave: these links follow from it.
+/// parents give such a link ([`same_hop_log_odds`]), and kept when it is likelier than not.
+/// Only a mesh: in a tree or a ring laid out by formation, near drones at the same hop are
+/// mostly not linked, and distance cannot tell those apart; a mesh's second parents have
+/// already shown links beyond a tree. Where links do not follow distance, the distance weighs
+/// little, though not nothing (a weak slope, with a dense mesh's prior, lets a near pair in now
+/// and then). The verdict stays what the timing gave: these links follow from it.
 fn add_silent_mesh_links(graph: &mut CommGraph, episodes: &[Episode], positions: &Positions<'_>) {
     let Some((who, hops)) = leader_hiding_links(episodes, graph) else {
         return;

@@ -64,11 +64,12 @@
 //! an uncle on another branch mostly does not. Once the verdict is a mesh, the search runs a
 //! second time with more second parents: every pair whose link explains some drone's turn
 //! better than its links do, best among the links it lacks, in the share and the number of
-//! manoeuvres that keep a carried link ([`Cascades::best_fixes`]); the verdict stays the first search's, because a
-//! tree's uncle that turns within half a hop of the true parent in every manoeuvre is never
-//! refuted by survival, and more candidates let it in too. The search does not try every pair: a sibling
-//! (two drones one hop from the same parent) turns within a jitter of the other, which timing
-//! cannot tell from a link, and the sparse prior keeps it out.
+//! manoeuvres that keep a carried link ([`Cascades::best_fixes`]); the verdict stays the first
+//! search's, because a tree's uncle that turns within half a hop of the true parent in every
+//! manoeuvre is never refuted by survival, and more candidates let it in too. The search does
+//! not try every pair: a sibling (two drones one hop from the same parent) turns within a
+//! jitter of the other, which timing cannot tell from a link, and the sparse prior keeps it
+//! out.
 //!
 //! ## Links that never carry a first arrival
 //! With one leader, a ring's closing link joins the two drones that turn last, at the same
