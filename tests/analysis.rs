@@ -858,6 +858,29 @@ fn a_meshs_second_parents_the_attribution_starved_are_found_by_the_turns_they_ex
 }
 
 #[test]
+fn with_one_leader_a_second_parent_the_attribution_gave_no_share_is_found_by_the_likelihood() {
+    // Led always from drone 1, meshes whose first hop is two drones, both linked to most of the
+    // second hop: each is first in some manoeuvres, yet the attribution hands one of them too
+    // few of the turns to keep it, and the graph read as a tree with half the links. Every pair
+    // of drones one hop apart is put to the likelihood, and kept at odds of 9:1 or more.
+    for seed in [1, 4] {
+        let cfg = SimConfig {
+            initiator: InitiatorSpec::Fixed("1".into()),
+            ..flight(TopologySpec::Mesh, 9, seed)
+        };
+        let (r, ev) = check(&cfg);
+        assert_eq!(
+            r.verdict.topology,
+            Topology::Mesh,
+            "seed {seed}: {:?}",
+            r.verdict
+        );
+        assert!(ev.edges.precision >= 0.99, "seed {seed}: {:?}", ev.edges);
+        assert!(ev.edges.recall >= 0.9, "seed {seed}: {:?}", ev.edges);
+    }
+}
+
+#[test]
 fn a_meshs_links_at_one_hop_from_a_fixed_leader_are_inferred_from_where_the_drones_fly() {
     // Led always from drone 1, a mesh's links between two drones the leader reaches at the same
     // hop never carry a manoeuvre first. Where links follow distance, the near ones are

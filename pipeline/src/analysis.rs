@@ -383,6 +383,12 @@ fn with_correlation(mut graph: CommGraph, tracks: &[Resampled]) -> CommGraph {
 /// Second parents are sought only where the shortest per-hop delay is this many turn-time
 /// spreads from zero: the three spreads past which a lag is as unlikely as an unseen parent.
 const SECOND_PARENT_SDS: f64 = 3.0;
+/// Posterior odds a link between drones one hop apart from a single leader must reach where the
+/// attribution gave it no share of the turns, so that only the likelihood proposes it
+/// ([`weigh_links`]). An even chance let a ring's and a tree's uncles in; over the `experiments`
+/// seeds 1–12, 101–112, 201–212 and 301–324, 3:1 still lost a tree and a ring to uncles, and
+/// 27:1 a ring → mesh's second parents (the README has the figures).
+const PROPOSED_LINK_ODDS: f64 = 9.0;
 /// A per-hop delay below this many turn-time spreads (`min_delay_sd_s`) cannot be resolved.
 const RESOLUTION_SDS: f64 = 1.5;
 /// Share of episodes with one initiator above which the flight counts as single-initiator.
@@ -420,6 +426,21 @@ fn leader_hiding_links(
     episodes: &[Episode],
     graph: &CommGraph,
 ) -> Option<(String, Vec<Option<usize>>)> {
+    let (who, hops) = hops_from_leader(episodes, graph)?;
+    let adj = adjacency(graph.nodes.len(), &node_links(graph));
+    // A drone the links do not reach could be linked anywhere.
+    let n = hops.len();
+    let hiding = hops.contains(&None)
+        || (0..n).any(|a| (a + 1..n).any(|b| hops[a] == hops[b] && !adj[a].contains(&b)));
+    hiding.then_some((who, hops))
+}
+
+/// The drone that started (nearly) every manoeuvre, with every drone's hops from it over the
+/// graph's links (indices of `graph.nodes`; `None` where the links do not reach).
+fn hops_from_leader(
+    episodes: &[Episode],
+    graph: &CommGraph,
+) -> Option<(String, Vec<Option<usize>>)> {
     let who = single_initiator(episodes)?;
     let links: Vec<(String, String)> = graph
         .edges
@@ -428,11 +449,7 @@ fn leader_hiding_links(
         .collect();
     let g = Undirected::new(&graph.nodes, &links);
     let hops = g.hops_from(g.index_of(&who)?);
-    // A drone the links do not reach could be linked anywhere.
-    let n = hops.len();
-    let hiding = hops.contains(&None)
-        || (0..n).any(|a| (a + 1..n).any(|b| hops[a] == hops[b] && !g.linked(a, b)));
-    hiding.then_some((who, hops))
+    Some((who, hops))
 }
 
 /// Plain-language caveats about what this flight can and cannot show.
@@ -945,6 +962,27 @@ fn weigh_links(
             }
         }
     }
+    // With one leader, every pair of drones one hop apart from it: such a link races the
+    // drone's other parent and is first now and then, so the timing can show it even where the
+    // attribution handed every win to the other parent. The likelihood alone proposes these, on
+    // fractions of a nat per manoeuvre that rest on the shape of the learned delay law (and a law
+    // that fits the hops only roughly gives a tree's uncle as much), so such a link is kept only
+    // at posterior odds of [`PROPOSED_LINK_ODDS`] or more, not merely likelier than not.
+    let mut proposed: BTreeSet<(usize, usize)> = BTreeSet::new();
+    if resolved && let Some((_, hops)) = hops_from_leader(episodes, graph) {
+        let adj = adjacency(graph.nodes.len(), &start);
+        for (a, ha) in hops.iter().enumerate() {
+            for (b, hb) in hops.iter().enumerate().skip(a + 1) {
+                let (Some(ha), Some(hb)) = (ha, hb) else {
+                    continue;
+                };
+                if ha.abs_diff(*hb) == 1 && !adj[a].contains(&b) && !extra.contains(&(a, b)) {
+                    proposed.insert((a, b));
+                }
+            }
+        }
+    }
+    extra.extend(proposed.iter().copied());
     extra.sort_unstable();
     // Where the swarm's links follow distance, a pair's prior moves with how far apart its
     // drones fly ([`crate::spatial`], learned from the pairs the timing labels under the
@@ -960,7 +998,11 @@ fn weigh_links(
         Some(prior) => distances()[a][b].map_or(0.0, |d| prior.log_ratio(d)),
         None => 0.0,
     };
-    let found = cascades.search(&start, &extra, &shift, cancel)?;
+    let margin = |a: usize, b: usize| match proposed.contains(&(a, b)) {
+        true => PROPOSED_LINK_ODDS.ln(),
+        false => 0.0,
+    };
+    let found = cascades.search(&start, &extra, &shift, &margin, cancel)?;
     let links: Vec<(usize, usize)> = found.iter().map(|f| f.0).collect();
     let carried = cascades.carried(&links);
     let mut edges = Vec::new();

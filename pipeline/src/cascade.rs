@@ -61,8 +61,16 @@
 //! distance, each pair's prior log-odds is moved by what its drones' distance says
 //! ([`crate::spatial`], learned from the pairs the timing labels under the carried links, and
 //! zero where links do not follow distance): a second parent flies near the drone it reaches,
-//! an uncle on another branch mostly does not. Once the verdict is a mesh, the search runs a
-//! second time with more second parents: every pair whose link explains some drone's turn
+//! an uncle on another branch mostly does not. Where one drone starts every manoeuvre, every
+//! pair of drones one hop apart from it (along the carried links) is put to the search as
+//! well: such a link races the drone's other parent and is first now and then, so the timing
+//! can show it even where the attribution handed every win to the other parent. Only the
+//! likelihood proposes those pairs, on fractions of a nat per manoeuvre that rest on the shape
+//! of the learned law, which gives a ring's or a tree's uncle as much where the law fits the
+//! hops only roughly; so such a pair is linked only at posterior odds of 9:1 or more (the
+//! search's `margin`; its weight is still its posterior). Once the verdict is a mesh, the
+//! search runs a second time with more second parents: every pair whose link explains some
+//! drone's turn
 //! better than its links do, best among the links it lacks, in the share and the number of
 //! manoeuvres that keep a carried link ([`Cascades::best_fixes`]); the verdict stays the first
 //! search's, because a tree's uncle that turns within half a hop of the true parent in every
@@ -487,13 +495,16 @@ impl Cascades {
     /// log-posterior gain among those and `extra` (candidates not in the graph at first) while
     /// one gains. Each pair's prior log-odds, [`Cascades::link_log_odds`], is moved by
     /// `shift(a, b)` (what the pair's distance says, where links follow distance; zero for a
-    /// flat prior). Returns the links with each one's posterior probability given the others,
-    /// or [`Cancelled`] once `cancel` is raised (looked at before every change).
+    /// flat prior). A pair with a `margin(a, b)` above zero is linked only where its posterior
+    /// log-odds reach that margin, not merely zero. Returns the links with each one's posterior
+    /// probability given the others, or [`Cancelled`] once `cancel` is raised (looked at before
+    /// every change).
     pub(crate) fn search(
         &self,
         start: &[(usize, usize)],
         extra: &[(usize, usize)],
         shift: &dyn Fn(usize, usize) -> f64,
+        margin: &dyn Fn(usize, usize) -> f64,
         cancel: Cancel<'_>,
     ) -> Result<Vec<WeighedLink>, Cancelled> {
         let n = self.n;
@@ -516,7 +527,7 @@ impl Cascades {
         // Net gain of toggling each candidate: likelihood change plus the prior's.
         let net = |adj: &[BTreeSet<usize>], (a, b): (usize, usize)| {
             let g = self.toggle_gain(adj, a, b);
-            let odds = odds_of(a, b);
+            let odds = odds_of(a, b) - margin(a, b);
             if adj[a].contains(&b) {
                 g - odds
             } else {
@@ -756,7 +767,7 @@ pub(crate) mod tests {
 
         let without = Cascades::new(&episodes, &nodes, model);
         let kept: Vec<(usize, usize)> = without
-            .search(&start, &[], &|_, _| 0.0, Cancel::NEVER)
+            .search(&start, &[], &|_, _| 0.0, &|_, _| 0.0, Cancel::NEVER)
             .unwrap()
             .iter()
             .map(|l| l.0)
@@ -769,7 +780,7 @@ pub(crate) mod tests {
         let mut with = Cascades::new(&episodes, &nodes, model);
         with.impute_missed(&start);
         let found = with
-            .search(&start, &[], &|_, _| 0.0, Cancel::NEVER)
+            .search(&start, &[], &|_, _| 0.0, &|_, _| 0.0, Cancel::NEVER)
             .unwrap();
         let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
         assert!(!kept.contains(&uncle), "the uncle stays: {found:?}");
@@ -807,10 +818,9 @@ pub(crate) mod tests {
         (episodes, nodes)
     }
 
-    /// The search from one parent per drone (what the attribution found), with 2's turns in
-    /// `missed` put in where the flood allows: the second parent 2–3 is added, the uncle 2–4
-    /// is not, and no link is lost.
-    fn second_parent_kept_and_uncle_refused(missed: &[usize]) {
+    /// The cascades of [`second_parent_and_uncle`] with 2's turns in `missed` put in where the
+    /// flood allows, and the links the attribution found (one parent per drone).
+    fn second_parent_cascades(missed: &[usize]) -> (Cascades, [(usize, usize); 4]) {
         let (episodes, nodes) = second_parent_and_uncle(missed);
         let model = DelayModel {
             lo: 0.7,
@@ -820,8 +830,21 @@ pub(crate) mod tests {
         let start = [(0, 1), (0, 2), (1, 3), (1, 4)];
         let mut cascades = Cascades::new(&episodes, &nodes, model);
         cascades.impute_missed(&start);
+        (cascades, start)
+    }
+
+    /// The search from one parent per drone, with 2's turns in `missed` put in where the flood
+    /// allows: the second parent 2–3 is added, the uncle 2–4 is not, and no link is lost.
+    fn second_parent_kept_and_uncle_refused(missed: &[usize]) {
+        let (cascades, start) = second_parent_cascades(missed);
         let found = cascades
-            .search(&start, &[(2, 3), (2, 4)], &|_, _| 0.0, Cancel::NEVER)
+            .search(
+                &start,
+                &[(2, 3), (2, 4)],
+                &|_, _| 0.0,
+                &|_, _| 0.0,
+                Cancel::NEVER,
+            )
             .unwrap();
         let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
         assert!(
@@ -837,6 +860,37 @@ pub(crate) mod tests {
     #[test]
     fn a_second_parent_is_added_and_an_uncle_is_not() {
         second_parent_kept_and_uncle_refused(&[]);
+    }
+
+    #[test]
+    fn a_margin_keeps_out_a_link_whose_evidence_falls_short_of_it_and_its_weight_is_the_posterior()
+    {
+        let (cascades, start) = second_parent_cascades(&[]);
+        let adj = adjacency(5, &start);
+        // The second parent's posterior log-odds with the flat prior.
+        let evidence = cascades.toggle_gain(&adj, 2, 3) + cascades.link_log_odds();
+        assert!(evidence > 1.0, "{evidence}");
+        let search = |margin: f64| {
+            cascades
+                .search(
+                    &start,
+                    &[(2, 3)],
+                    &|_, _| 0.0,
+                    &|a, b| if (a, b) == (2, 3) { margin } else { 0.0 },
+                    Cancel::NEVER,
+                )
+                .unwrap()
+        };
+        let below = search(0.5 * evidence);
+        let weight = below.iter().find(|l| l.0 == (2, 3)).map(|l| l.1);
+        // Kept, and weighed by its posterior without the margin.
+        assert!(
+            weight.is_some_and(|w| (w - sigmoid(evidence)).abs() < 1e-9),
+            "{below:?}"
+        );
+        let above = search(2.0 * evidence);
+        assert!(above.iter().all(|l| l.0 != (2, 3)), "{above:?}");
+        assert_eq!(above.len(), start.len(), "{above:?}");
     }
 
     #[test]

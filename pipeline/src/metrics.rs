@@ -77,11 +77,6 @@ impl Undirected {
         hops
     }
 
-    /// Whether two drones are linked.
-    pub(crate) fn linked(&self, a: usize, b: usize) -> bool {
-        self.adj[a].contains(&b)
-    }
-
     /// Size of the largest connected part when `removed` is taken out.
     fn largest_without(&self, removed: usize) -> usize {
         let n = self.adj.len();
