@@ -881,6 +881,27 @@ fn with_one_leader_a_second_parent_the_attribution_gave_no_share_is_found_by_the
 }
 
 #[test]
+fn a_drone_given_to_an_uncle_moves_to_the_parent_that_explains_it_as_well_and_flies_nearer() {
+    // A hub-led star with arms, 30 % of the drones hidden at times: where an arm's middle drone
+    // was hidden through its turns, the arm's tip went to another drone one hop from the hub.
+    // Adding its true parent beside that uncle gives the tip two parents, which the survival
+    // evidence refutes; removing the uncle first disconnects it. The search moves the link's
+    // end instead.
+    for (seed, all_right) in [(3, true), (14, false), (15, false)] {
+        let cfg = SimConfig {
+            occlusion: 0.3,
+            ..flight(TopologySpec::StarArms, 9, seed)
+        };
+        let (r, ev) = check(&cfg);
+        assert!(ev.edges.recall >= 0.99, "seed {seed}: {:?}", ev.edges);
+        if all_right {
+            assert_eq!(r.verdict.topology, Topology::Star, "{:?}", r.verdict);
+            assert!(ev.edges.precision >= 0.99, "seed {seed}: {:?}", ev.edges);
+        }
+    }
+}
+
+#[test]
 fn a_meshs_links_at_one_hop_from_a_fixed_leader_are_inferred_from_where_the_drones_fly() {
     // Led always from drone 1, a mesh's links between two drones the leader reaches at the same
     // hop never carry a manoeuvre first. Where links follow distance, the near ones are

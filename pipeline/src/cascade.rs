@@ -45,8 +45,12 @@
 //! [`crate::graph`] attributed), links are removed, added or put back one at a time, best
 //! log-posterior gain first, while a change gains: a link that only ever explained a lag that
 //! another neighbour explains as well, or whose messages would have arrived long before its
-//! drone turned, goes. Each kept link gets its posterior probability given the others,
-//! `σ(ΔlnL + ln(p / (1 − p)))`, as its weight.
+//! drone turned, goes. Once no single change gains, a link may move one of its ends (a drone's
+//! parent swapped for another candidate), where that gains: a drone given to an uncle that
+//! times as well as its true parent keeps it otherwise, since adding the parent first gives
+//! the drone two parents, which the survival evidence refutes, and removing the uncle first
+//! leaves it with none; the parent's nearness (below) then decides. Each kept link gets its
+//! posterior probability given the others, `σ(ΔlnL + ln(p / (1 − p)))`, as its weight.
 //!
 //! The links it may add are second parents: pairs to which the attribution gave, summed over
 //! the manoeuvres, the share of turns that keeps a carried link, without their being the
@@ -535,24 +539,74 @@ impl Cascades {
             }
         };
         let mut gains: Vec<f64> = candidates.iter().map(|&c| net(&adj, c)).collect();
-        for _ in 0..CHANGES_PER_DRONE * n + 16 {
-            cancel.check()?;
-            let Some((best, &g)) = gains.iter().enumerate().max_by(|x, y| x.1.total_cmp(y.1))
-            else {
-                break;
-            };
-            if g <= 1e-9 {
-                break;
-            }
-            let (a, b) = candidates[best];
+        let flip = |adj: &mut [BTreeSet<usize>], (a, b): (usize, usize)| {
             if !adj[a].remove(&b) {
                 adj[a].insert(b);
                 adj[b].insert(a);
             } else {
                 adj[b].remove(&a);
             }
-            // Toggling a–b changes the terms of a and b: every candidate touching them.
-            let mut touched: Vec<usize> = by_node[a].iter().chain(&by_node[b]).copied().collect();
+        };
+        // The gains of moving a link's end, by (link, candidate): each depends on the links of
+        // the three drones it touches, so it is computed again only once one of those changed.
+        let mut moves: HashMap<(usize, usize), f64> = HashMap::new();
+        let mut dirty = vec![true; n];
+        for _ in 0..CHANGES_PER_DRONE * n + 16 {
+            cancel.check()?;
+            let mut changed: Vec<usize> = gains
+                .iter()
+                .enumerate()
+                .max_by(|x, y| x.1.total_cmp(y.1))
+                .filter(|&(_, &g)| g > 1e-9)
+                .map(|(i, _)| vec![i])
+                .unwrap_or_default();
+            if changed.is_empty() {
+                // No single change gains: a link may move one of its ends, a drone's parent
+                // swapped for one that explains its turns as well and flies nearer (adding the
+                // other first would give the drone two parents, which the survival evidence
+                // refutes).
+                let mut best: Option<(f64, usize, usize)> = None;
+                for (i, &(a, b)) in candidates.iter().enumerate() {
+                    if !adj[a].contains(&b) {
+                        continue;
+                    }
+                    let mut out = None;
+                    for &j in by_node[a].iter().chain(&by_node[b]) {
+                        let (c, d) = candidates[j];
+                        if j == i || adj[c].contains(&d) {
+                            continue;
+                        }
+                        let stale = [a, b, c, d].iter().any(|&v| dirty[v]);
+                        let g = match moves.get(&(i, j)) {
+                            Some(&g) if !stale => g,
+                            _ => {
+                                let out = *out.get_or_insert_with(|| net(&adj, (a, b)));
+                                flip(&mut adj, (a, b));
+                                let g = out + net(&adj, (c, d));
+                                flip(&mut adj, (a, b));
+                                moves.insert((i, j), g);
+                                g
+                            }
+                        };
+                        if g > best.map_or(1e-9, |b| b.0) {
+                            best = Some((g, i, j));
+                        }
+                    }
+                }
+                dirty.iter_mut().for_each(|d| *d = false);
+                match best {
+                    Some((_, i, j)) => changed = vec![i, j],
+                    None => break,
+                }
+            }
+            let mut touched = Vec::new();
+            for &i in &changed {
+                let (a, b) = candidates[i];
+                flip(&mut adj, (a, b));
+                (dirty[a], dirty[b]) = (true, true);
+                // Toggling a–b changes the terms of a and b: every candidate touching them.
+                touched.extend(by_node[a].iter().chain(&by_node[b]).copied());
+            }
             touched.sort_unstable();
             touched.dedup();
             for i in touched {
@@ -891,6 +945,50 @@ pub(crate) mod tests {
         let above = search(2.0 * evidence);
         assert!(above.iter().all(|l| l.0 != (2, 3)), "{above:?}");
         assert_eq!(above.len(), start.len(), "{above:?}");
+    }
+
+    #[test]
+    fn a_link_moves_its_end_to_a_parent_that_times_as_well_and_flies_nearer() {
+        // Leader 0; drones 1 and 2 turn together a hop later; 3 turns late in the window after
+        // both, so the timing cannot say which is its parent, and both at once would have
+        // reached it sooner (survival evidence). Started from 1–3, with 2 the nearer, the
+        // search moves 3 to 2: adding 2–3 first gives 3 two parents, removing 1–3 first
+        // leaves it without one.
+        let mut delay = delays(11);
+        let nodes: Vec<String> = (0..4).map(|i| i.to_string()).collect();
+        let episodes: Vec<Episode> = (0..20)
+            .map(|e| {
+                let t0 = 10.0 * e as f64;
+                let t1 = t0 + delay();
+                let t3 = t1 + 1.22 + 0.02 * (e % 3) as f64;
+                let turns = [t0, t1, t1, t3]
+                    .iter()
+                    .enumerate()
+                    .map(|(d, &t)| TurnEvent::seen(&nodes[d], t))
+                    .collect();
+                Episode { turns }
+            })
+            .collect();
+        let model = DelayModel {
+            lo: 0.7,
+            hi: 1.3,
+            blur: 0.05,
+        };
+        let cascades = Cascades::new(&episodes, &nodes, model);
+        let start = [(0, 1), (0, 2), (1, 3)];
+        let near = |a: usize, b: usize| match (a, b) {
+            (2, 3) => 3.0,
+            (1, 3) => -1.0,
+            _ => 0.0,
+        };
+        let found = cascades
+            .search(&start, &[(2, 3)], &near, &|_, _| 0.0, Cancel::NEVER)
+            .unwrap();
+        let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
+        assert_eq!(kept, vec![(0, 1), (0, 2), (2, 3)], "{found:?}");
+        // Both at once is what the timing refutes: with 2–3 added beside 1–3 it loses.
+        let adj = adjacency(4, &start);
+        assert!(cascades.toggle_gain(&adj, 2, 3) + 3.0 + cascades.link_log_odds() < 0.0);
     }
 
     #[test]
