@@ -846,15 +846,26 @@ fn a_meshs_second_parents_the_attribution_starved_are_found_by_the_turns_they_ex
     // hand most of them to one. Once the verdict is a mesh, the pairs whose link explains a
     // turn better than the drone's links do are put to the likelihood too.
     for seed in [6, 17] {
-        let cfg = SimConfig {
-            initiator: InitiatorSpec::Fixed("1".into()),
-            ..flight(TopologySpec::Mesh, 9, seed)
-        };
-        let (r, ev) = check(&cfg);
-        assert_eq!(r.verdict.topology, Topology::Mesh, "{:?}", r.verdict);
-        assert!(ev.edges.precision >= 0.99, "seed {seed}: {:?}", ev.edges);
-        assert!(ev.edges.recall >= 0.85, "seed {seed}: {:?}", ev.edges);
+        assert_mesh_led_from_drone_1_found(seed, 0.85);
     }
+}
+
+/// A 9-drone mesh led always from drone 1 reads `mesh`, with no false link and at least
+/// `min_recall` of its links.
+fn assert_mesh_led_from_drone_1_found(seed: u64, min_recall: f64) {
+    let cfg = SimConfig {
+        initiator: InitiatorSpec::Fixed("1".into()),
+        ..flight(TopologySpec::Mesh, 9, seed)
+    };
+    let (r, ev) = check(&cfg);
+    assert_eq!(
+        r.verdict.topology,
+        Topology::Mesh,
+        "seed {seed}: {:?}",
+        r.verdict
+    );
+    assert!(ev.edges.precision >= 0.99, "seed {seed}: {:?}", ev.edges);
+    assert!(ev.edges.recall >= min_recall, "seed {seed}: {:?}", ev.edges);
 }
 
 #[test]
@@ -864,19 +875,7 @@ fn with_one_leader_a_second_parent_the_attribution_gave_no_share_is_found_by_the
     // few of the turns to keep it, and the graph read as a tree with half the links. Every pair
     // of drones one hop apart is put to the likelihood, and kept at odds of 9:1 or more.
     for seed in [1, 4] {
-        let cfg = SimConfig {
-            initiator: InitiatorSpec::Fixed("1".into()),
-            ..flight(TopologySpec::Mesh, 9, seed)
-        };
-        let (r, ev) = check(&cfg);
-        assert_eq!(
-            r.verdict.topology,
-            Topology::Mesh,
-            "seed {seed}: {:?}",
-            r.verdict
-        );
-        assert!(ev.edges.precision >= 0.99, "seed {seed}: {:?}", ev.edges);
-        assert!(ev.edges.recall >= 0.9, "seed {seed}: {:?}", ev.edges);
+        assert_mesh_led_from_drone_1_found(seed, 0.9);
     }
 }
 

@@ -74,9 +74,8 @@
 //! hops only roughly; so such a pair is linked only at posterior odds of 9:1 or more (the
 //! search's `margin`; its weight is still its posterior). Once the verdict is a mesh, the
 //! search runs a second time with more second parents: every pair whose link explains some
-//! drone's turn
-//! better than its links do, best among the links it lacks, in the share and the number of
-//! manoeuvres that keep a carried link ([`Cascades::best_fixes`]); the verdict stays the first
+//! drone's turn better than its links do, best among the links it lacks, in the share and the
+//! number of manoeuvres that keep a carried link ([`Cascades::best_fixes`]); the verdict stays the first
 //! search's, because a tree's uncle that turns within half a hop of the true parent in every
 //! manoeuvre is never refuted by survival, and more candidates let it in too. The search does
 //! not try every pair: a sibling (two drones one hop from the same parent) turns within a
@@ -805,13 +804,18 @@ pub(crate) mod tests {
         (out, nodes)
     }
 
-    #[test]
-    fn a_missed_parent_turn_does_not_make_an_uncle_a_link() {
-        let model = DelayModel {
+    /// The delay law of these tests: uniform in [0.7, 1.3] s, turn times blurred by 0.05 s.
+    fn window_model() -> DelayModel {
+        DelayModel {
             lo: 0.7,
             hi: 1.3,
             blur: 0.05,
-        };
+        }
+    }
+
+    #[test]
+    fn a_missed_parent_turn_does_not_make_an_uncle_a_link() {
+        let model = window_model();
         let (episodes, nodes) = star_with_arms(24, &[2, 5, 9, 14]);
         let truth: Vec<(usize, usize)> = (1..=4).flat_map(|a| [(0, a), (a, a + 4)]).collect();
         // The uncle: arm 2 to arm 1's tip, which it explains whenever arm 1's turn is missed.
@@ -876,11 +880,7 @@ pub(crate) mod tests {
     /// flood allows, and the links the attribution found (one parent per drone).
     fn second_parent_cascades(missed: &[usize]) -> (Cascades, [(usize, usize); 4]) {
         let (episodes, nodes) = second_parent_and_uncle(missed);
-        let model = DelayModel {
-            lo: 0.7,
-            hi: 1.3,
-            blur: 0.05,
-        };
+        let model = window_model();
         let start = [(0, 1), (0, 2), (1, 3), (1, 4)];
         let mut cascades = Cascades::new(&episodes, &nodes, model);
         cascades.impute_missed(&start);
@@ -969,11 +969,7 @@ pub(crate) mod tests {
                 Episode { turns }
             })
             .collect();
-        let model = DelayModel {
-            lo: 0.7,
-            hi: 1.3,
-            blur: 0.05,
-        };
+        let model = window_model();
         let cascades = Cascades::new(&episodes, &nodes, model);
         let start = [(0, 1), (0, 2), (1, 3)];
         let near = |a: usize, b: usize| match (a, b) {
