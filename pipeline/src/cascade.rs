@@ -30,10 +30,15 @@
 //! A drone that did not turn in an episode although a neighbour did was missed by the turn
 //! detector (flooding reaches every neighbour): its turn enters as the interval the flood
 //! allows ([`Cascades::impute_missed`]), so a missed parent does not hand its followers to an
-//! uncle or a sibling that happens to fit. Its own time is no evidence: its link's survival is
-//! averaged over every lag that interval allows, rather than taken at the interval's middle
-//! (which reaches a hop before the manoeuvre's first seen turn and would refuse a second
-//! parent for a time nobody saw).
+//! uncle or a sibling that happens to fit. That interval starts a hop after the manoeuvre's
+//! first seen turn, unless the manoeuvre began at a drone nobody saw turn (a missed neighbour
+//! of the first seen turner), which moves it up to a hop before; the two are weighed by how
+//! often each drone was seen to start a manoeuvre, so a missed drone of a swarm with one
+//! leader is not spread over two hops of time that only a swarm taking turns at leading
+//! allows (a seen sibling would fit its followers better). Its own time is no evidence: its
+//! link's survival is averaged over every lag its interval allows, rather than taken at the
+//! interval's middle (which can reach a hop before the manoeuvre's first seen turn and would
+//! refuse a second parent for a time nobody saw).
 //!
 //! ## The search
 //! Each link is a parameter with a prior: a swarm's graph is sparse and connected. Of the
@@ -125,11 +130,32 @@ struct Turn {
     hi: f64,
     /// `false` for a turn the detector missed, put in where the flood says it must lie.
     seen: bool,
+    /// A missed turn lies in `[lo, hi]` if the manoeuvre began at its first seen turn, and in
+    /// `[early, hi]` with probability `early_share` (the manoeuvre began at a drone nobody saw
+    /// turn, up to a hop earlier). `early == lo` and no share for every other turn.
+    early: f64,
+    early_share: f64,
 }
 
 impl Turn {
+    fn seen(node: usize, lo: f64, hi: f64) -> Turn {
+        Turn {
+            node,
+            lo,
+            hi,
+            seen: true,
+            early: lo,
+            early_share: 0.0,
+        }
+    }
+
     fn mid(self) -> f64 {
         0.5 * (self.lo + self.hi)
+    }
+
+    /// The expected time, over both of a missed turn's intervals.
+    fn expected(self) -> f64 {
+        self.mid() + 0.5 * self.early_share * (self.early - self.lo)
     }
 }
 
@@ -167,12 +193,11 @@ impl Cascades {
                 .turns
                 .iter()
                 .filter_map(|t| {
-                    Some(Turn {
-                        node: *index.get(t.drone.as_str())?,
-                        lo: t.t_min(),
-                        hi: t.t_max(),
-                        seen: true,
-                    })
+                    Some(Turn::seen(
+                        *index.get(t.drone.as_str())?,
+                        t.t_min(),
+                        t.t_max(),
+                    ))
                 })
                 .collect();
             let mut pos = vec![usize::MAX; n];
@@ -195,11 +220,17 @@ impl Cascades {
     /// Puts in the turns the detector missed. Under flooding a drone turns once a neighbour
     /// has, so a drone absent from an episode in which one of its neighbours in `links` turned
     /// did turn, unseen: no later than the longest delay after its earliest such neighbour,
-    /// and no earlier than the shortest delay after the manoeuvre's first seen turn (or, when
-    /// a neighbour of that first turner is missing too, so that the manoeuvre may have begun
-    /// unseen, the longest delay before it). Such a turn is an interval, as a hidden one is:
-    /// it explains its followers instead of handing them to whichever other drone fits, and
-    /// its own time is no evidence.
+    /// and no earlier than the shortest delay after the manoeuvre's first seen turn. Such a
+    /// turn is an interval, as a hidden one is: it explains its followers instead of handing
+    /// them to whichever other drone fits, and its own time is no evidence.
+    ///
+    /// When a neighbour of the first seen turner is missing too, the manoeuvre may instead
+    /// have begun at that neighbour, unseen, and every missed turn may then lie as early as
+    /// the longest delay before the first seen one. That happens with the odds of the missing
+    /// neighbours starting a manoeuvre against the first seen turner's (each drone's share of
+    /// the manoeuvres it was seen to start, one added to each count): a swarm whose one leader
+    /// starts every manoeuvre gives a missed neighbour of the leader little room before it,
+    /// where a swarm whose drones take turns leading gives it about even odds.
     pub(crate) fn impute_missed(&mut self, links: &[(usize, usize)]) {
         let mut adj: Vec<Vec<usize>> = vec![Vec::new(); self.n];
         for &(a, b) in links {
@@ -208,20 +239,25 @@ impl Cascades {
                 adj[b].push(a);
             }
         }
+        let mut starts = vec![1.0f64; self.n];
+        for turns in &self.episodes {
+            if let Some(first) = turns.first() {
+                starts[first.node] += 1.0;
+            }
+        }
         for (turns, pos) in self.episodes.iter_mut().zip(&mut self.at) {
             let mut added = Vec::new();
-            // When a neighbour of the first seen turner is missing, the manoeuvre may have
-            // started with a turn nobody saw, up to a hop before the first one seen.
             let Some(&first) = turns.first() else {
                 // None of its turns is among these drones.
                 continue;
             };
-            let lead_missed = adj[first.node].iter().any(|&w| pos[w] == usize::MAX);
-            let earliest_start = if lead_missed {
-                first.lo - self.model.hi
-            } else {
-                first.lo + self.model.lo
-            };
+            let unseen_starts: f64 = adj[first.node]
+                .iter()
+                .filter(|&&w| pos[w] == usize::MAX)
+                .map(|&w| starts[w])
+                .sum();
+            let early_share = unseen_starts / (unseen_starts + starts[first.node]);
+            let (late_start, early_start) = (first.lo + self.model.lo, first.lo - self.model.hi);
             for u in 0..self.n {
                 if pos[u] != usize::MAX {
                     continue;
@@ -235,12 +271,13 @@ impl Cascades {
                     // No earlier than the manoeuvre's start allows, and at most one hop after
                     // its earliest neighbour.
                     let hi = w.hi + self.model.hi;
-                    let lo = earliest_start;
                     added.push(Turn {
                         node: u,
-                        lo: lo.min(hi),
+                        lo: late_start.min(hi),
                         hi,
                         seen: false,
+                        early: early_start.min(hi),
+                        early_share,
                     });
                 }
             }
@@ -249,7 +286,7 @@ impl Cascades {
             }
             // The first seen turn stays first: it is the one whose time nobody explains.
             turns.extend(added);
-            turns[1..].sort_by(|x, y| x.mid().total_cmp(&y.mid()));
+            turns[1..].sort_by(|x, y| x.expected().total_cmp(&y.expected()));
             pos.iter_mut().for_each(|p| *p = usize::MAX);
             for (k, t) in turns.iter().enumerate() {
                 pos[t.node] = k;
@@ -319,6 +356,35 @@ impl Cascades {
         Self::robust_survival(self.model.mean_survival(a, b), tail)
     }
 
+    /// The density of `me`'s turn given that `p`'s message reached it first: a missed turn's
+    /// two intervals weighed by their chances.
+    fn parent_density(&self, me: Turn, p: Turn) -> f64 {
+        let late = self.density((me.lo, me.hi), (p.lo, p.hi));
+        if p.early_share <= 0.0 {
+            return late;
+        }
+        let early = self.density((me.lo, me.hi), (p.early, p.hi));
+        (1.0 - p.early_share) * late + p.early_share * early
+    }
+
+    /// The chance that `p`'s message had not reached `me` by its turn. A missed turn's time is
+    /// no evidence: averaged over every lag its intervals allow (or, with
+    /// [`Cascades::missed_at_latest`], taken at the latest time they allow).
+    fn parent_survival(&self, me: Turn, p: Turn) -> f64 {
+        match (p.seen, self.missed_at_latest) {
+            (true, _) => self.survival(me.mid() - p.mid()),
+            (false, true) => self.survival(me.mid() - p.hi),
+            (false, false) => {
+                let late = self.mean_survival(me.lo - p.hi, me.hi - p.lo);
+                if p.early_share <= 0.0 {
+                    return late;
+                }
+                let early = self.mean_survival(me.lo - p.hi, me.hi - p.early);
+                (1.0 - p.early_share) * late + p.early_share * early
+            }
+        }
+    }
+
     /// Episodes with a cascade.
     pub(crate) fn len(&self) -> usize {
         self.episodes.len()
@@ -365,19 +431,12 @@ impl Cascades {
                 return;
             }
             let p = self.episodes[e][j];
-            if me.hi - p.lo <= 0.0 {
+            if me.hi - p.early <= 0.0 {
                 // Turned after v: its message came too late to matter.
                 return;
             }
-            let f = self.density((me.lo, me.hi), (p.lo, p.hi));
-            let s = match (p.seen, self.missed_at_latest) {
-                (true, _) => self.survival(me.mid() - p.mid()),
-                (false, true) => self.survival(me.mid() - p.hi),
-                // A missed turn's time is no evidence: averaged over every lag its interval
-                // allows.
-                (false, false) => self.mean_survival(me.lo - p.hi, me.hi - p.lo),
-            };
-            parts.push((f, s.ln()));
+            let f = self.parent_density(me, p);
+            parts.push((f, self.parent_survival(me, p).ln()));
         };
         for &u in nb {
             consider(u);
@@ -747,8 +806,8 @@ impl Cascades {
                     .filter_map(|&u| {
                         let j = self.at[e][u];
                         let p = *self.episodes[e].get(j)?;
-                        let f = self.density((me.lo, me.hi), (p.lo, p.hi));
-                        (f > self.unseen).then_some((u, f, me.mid() - p.mid()))
+                        let f = self.parent_density(*me, p);
+                        (f > self.unseen).then_some((u, f, me.mid() - p.expected()))
                     })
                     .max_by(|x, y| x.1.total_cmp(&y.1));
                 if let Some((u, _, lag)) = best {
@@ -985,6 +1044,80 @@ pub(crate) mod tests {
         // Both at once is what the timing refutes: with 2–3 added beside 1–3 it loses.
         let adj = adjacency(4, &start);
         assert!(cascades.toggle_gain(&adj, 2, 3) + 3.0 + cascades.link_log_odds() < 0.0);
+    }
+
+    /// Leader 0 (or, with `rotate`, each of 0, 1 and 2 in turn); drones 1 and 2 turn together
+    /// a hop after the leader; 3 hears from 1 only. 1's turn is missed in every sixth
+    /// manoeuvre.
+    fn missed_neighbour_of_the_leader(rotate: bool) -> (Vec<Episode>, Vec<String>) {
+        let mut delay = delays(7);
+        let nodes: Vec<String> = (0..4).map(|i| i.to_string()).collect();
+        let episodes = (0..24)
+            .map(|e| {
+                let t0 = 10.0 * e as f64;
+                let hop = delay();
+                let mut times = [t0, t0 + hop, t0 + hop, t0 + hop + delay()];
+                if rotate && e % 3 != 0 {
+                    // 1 or 2 starts; the other two hear from it.
+                    let lead = e % 3;
+                    times = [t0 + hop, t0 + hop, t0 + hop, times[3]];
+                    times[lead] = t0;
+                    times[3] = times[1] + delay();
+                }
+                let mut turns: Vec<TurnEvent> = (0..4)
+                    .filter(|&d| !(d == 1 && e % 6 == 1))
+                    .map(|d| TurnEvent::seen(&nodes[d], times[d]))
+                    .collect();
+                turns.sort_by(|a, b| a.t.total_cmp(&b.t));
+                Episode { turns }
+            })
+            .collect();
+        (episodes, nodes)
+    }
+
+    #[test]
+    fn a_missed_neighbour_of_the_one_leader_turned_a_hop_after_it_and_keeps_its_follower() {
+        // The attribution gave 3 to 2, which turned with 1 in every manoeuvre and was seen where
+        // 1 was not; 1 flies nearer (3 nats of distance evidence). A seen 2 fits 3's turns
+        // better than a missed 1 whose time is only known to a hop's window (2.2 nats over the
+        // four manoeuvres); had 1's missed turns been as likely a hop before the leader's as a
+        // hop after (the manoeuvre begun at 1, unseen), the window would be two hops long and
+        // 2 would gain 5.7 nats there, more than the distance says. But 0 started every
+        // manoeuvre it was seen in.
+        let (episodes, nodes) = missed_neighbour_of_the_leader(false);
+        let start = [(0, 1), (0, 2), (2, 3)];
+        let mut cascades = Cascades::new(&episodes, &nodes, window_model());
+        cascades.impute_missed(&start);
+        let near = |a: usize, b: usize| match (a, b) {
+            (1, 3) => 1.5,
+            (2, 3) => -1.5,
+            _ => 0.0,
+        };
+        let found = cascades
+            .search(&start, &[(1, 3)], &near, &|_, _| 0.0, Cancel::NEVER)
+            .unwrap();
+        let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
+        assert_eq!(kept, vec![(0, 1), (0, 2), (1, 3)], "{found:?}");
+        // The missed turns: a hop after the leader, with a small chance of earlier.
+        let missed: Vec<Turn> = (cascades.episodes.iter().flatten())
+            .filter(|t| !t.seen)
+            .copied()
+            .collect();
+        assert_eq!(missed.len(), 4);
+        for (t, e) in missed.iter().zip((1..24).step_by(6)) {
+            let t0 = 10.0 * e as f64;
+            assert!((t.lo - (t0 + 0.7)).abs() < 1e-9 && t.early < t0, "{t:?}");
+            assert!(t.early_share < 0.1, "{t:?}");
+        }
+
+        // Where the drones take turns starting, a missed neighbour of the first seen turner
+        // may well have started the manoeuvre itself.
+        let (episodes, nodes) = missed_neighbour_of_the_leader(true);
+        let mut cascades = Cascades::new(&episodes, &nodes, window_model());
+        cascades.impute_missed(&[(0, 1), (0, 2), (1, 2), (1, 3)]);
+        for t in cascades.episodes.iter().flatten().filter(|t| !t.seen) {
+            assert!((0.3..0.7).contains(&t.early_share), "{t:?}");
+        }
     }
 
     #[test]
