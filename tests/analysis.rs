@@ -1073,6 +1073,75 @@ fn a_pass_the_motion_decided_wrong_is_undone_by_the_manoeuvres_timing() {
 }
 
 #[test]
+fn a_pass_decided_again_once_a_later_one_is_settled_gives_each_drone_back_its_own_turns() {
+    use swarmtopo_pipeline::analysis::settle_encounters;
+    use swarmtopo_pipeline::cancel::Cancel;
+    use swarmtopo_pipeline::track::{Encounter, exchange_after};
+    let run = simulate(&flight(TopologySpec::Ring, 9, 21)).unwrap();
+    let truth = tracks(&run).clone();
+    let ids: Vec<String> = truth.tracks.iter().map(|t| t.id.clone()).collect();
+    let cancel = Cancel::NEVER;
+    let params = Params::default();
+    let encounter = |a: &str, b: &str, t: f64, against: f64| Encounter {
+        a: a.to_string(),
+        b: b.to_string(),
+        t,
+        against,
+    };
+    // How much the timing favours undoing `e` alone in `tracks`: the motion's odds at which
+    // settling it turns from undoing to keeping (halved down to a hundredth of a nat).
+    let gain = |tracks: &Tracks, e: &Encounter| {
+        let (mut lo, mut hi) = (0.0f64, 1000.0f64);
+        while hi - lo > 0.01 {
+            let mid = 0.5 * (lo + hi);
+            let mut t = tracks.clone();
+            let probe = Encounter {
+                against: mid,
+                ..e.clone()
+            };
+            if settle_encounters(&mut t, &[probe], &params, cancel).unwrap() == 1 {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
+    };
+    // Two wrong decisions on one drone: a–b at 60 s and a–c at 130 s. With the second still
+    // wrong, the timing favours undoing the first less than once the second is undone; the
+    // motion's odds against undoing the first are put between the two.
+    let mut tried = 0;
+    for (b, c) in [(1, 4), (2, 6), (3, 7), (5, 8)] {
+        let (a, b, c) = (ids[0].as_str(), ids[b].as_str(), ids[c].as_str());
+        let mut first_wrong = truth.clone();
+        exchange_after(&mut first_wrong, a, b, 60.0);
+        let mut both_wrong = first_wrong.clone();
+        exchange_after(&mut both_wrong, a, c, 130.0);
+        let early = encounter(a, b, 60.0, 0.0);
+        let (alone, with_later_wrong) = (gain(&first_wrong, &early), gain(&both_wrong, &early));
+        if alone < with_later_wrong + 0.5 {
+            continue;
+        }
+        tried += 1;
+        let list = [
+            encounter(a, b, 60.0, 0.5 * (alone + with_later_wrong)),
+            encounter(a, c, 130.0, 0.0),
+        ];
+        let mut tracked = both_wrong.clone();
+        let undone = settle_encounters(&mut tracked, &list, &params, cancel).unwrap();
+        assert_eq!(undone, 2, "{a} {b} {c}: {alone:.2} {with_later_wrong:.2}");
+        assert!(
+            tracked == truth,
+            "{a} {b} {c}: {alone:.2} {with_later_wrong:.2}"
+        );
+    }
+    assert!(
+        tried > 0,
+        "no pair whose first decision depends on the second"
+    );
+}
+
+#[test]
 fn where_links_follow_distance_a_far_uncle_is_refused_and_a_near_second_parent_kept() {
     // Led from its hub, a star with arms: an arm's tip fits, by the timing, a drone a hop from
     // the hub that is not its parent nearly as well as its own (the two turn within a jitter

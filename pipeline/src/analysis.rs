@@ -573,9 +573,13 @@ fn cascade_score(tracks: &Tracks, params: &Params, cancel: Cancel<'_>) -> Result
 /// least): each costs an inference of the whole flight.
 pub const MAX_SETTLED: usize = 48;
 
-/// Most points [`settle_encounters`] analyses in all, over its inferences: a large swarm weighs
-/// fewer encounters (about a few seconds of work on two cores).
+/// Most points [`settle_encounters`] analyses in all, over its inferences and passes: a large
+/// swarm weighs fewer encounters (about a few seconds of work on two cores).
 pub const SETTLE_POINTS: usize = 20_000_000;
+
+/// Most passes [`settle_encounters`] makes over the encounters: each pass after the first
+/// weighs every decision again with the others as they now stand.
+pub const SETTLE_PASSES: usize = 3;
 
 /// Where the tracker's motion model could not tell which of two drones was which after a close
 /// pass ([`crate::track::Encounter`]), the labeling the cascade explains better. A wrong
@@ -584,7 +588,12 @@ pub const SETTLE_POINTS: usize = 20_000_000;
 /// explains the lags worse. So each open encounter, in time order, is undone when the cascade's
 /// log-posterior of the flight with the two futures exchanged exceeds that of the flight as
 /// tracked by more than the log odds the motion gave against it: identities are chosen by the
-/// joint evidence of motion and timing. Returns how many were undone.
+/// joint evidence of motion and timing. A decision is weighed with every later one still as the
+/// tracker made it, and a wrong later labeling can make the right one look worse; so the
+/// encounters are weighed again, in up to [`SETTLE_PASSES`] passes, each against the others as
+/// they then stand (an undone one is put back when the timing no longer outweighs the motion),
+/// until a pass changes nothing: each step raises the joint log-odds of motion and timing.
+/// Returns how many are undone in the end.
 ///
 /// # Errors
 /// [`Cancelled`] once `cancel` is raised.
@@ -600,7 +609,9 @@ pub fn settle_encounters(
     }
     let mut list: Vec<crate::track::Encounter> = open.to_vec();
     let points: usize = tracks.tracks.iter().map(|t| t.points.len()).sum();
-    let most = MAX_SETTLED.min((SETTLE_POINTS / points.max(1)).saturating_sub(1));
+    // Inferences left, the flight as tracked first.
+    let mut budget = (SETTLE_POINTS / points.max(1)).saturating_sub(1);
+    let most = MAX_SETTLED.min(budget);
     if list.len() > most {
         list.sort_by(|x, y| x.against.total_cmp(&y.against));
         list.truncate(most);
@@ -610,25 +621,40 @@ pub fn settle_encounters(
     }
     list.sort_by(|x, y| x.t.total_cmp(&y.t));
     let mut score = cascade_score(tracks, params, cancel)?;
-    let mut undone = 0;
-    for e in 0..list.len() {
-        let crate::track::Encounter { a, b, t, against } = list[e].clone();
-        let mut other = tracks.clone();
-        crate::track::exchange_after(&mut other, &a, &b, t);
-        let exchanged = cascade_score(&other, params, cancel)?;
-        if exchanged - score > against {
-            *tracks = other;
-            score = exchanged;
-            undone += 1;
-            // Later encounters of either track now belong to the other.
-            for later in &mut list[e + 1..] {
-                for k in [&mut later.a, &mut later.b] {
-                    crate::link::exchanged(k, &a, &b);
+    // Whether each encounter is now the other way from the tracker's choice.
+    let mut undone = vec![false; list.len()];
+    'passes: for _ in 0..SETTLE_PASSES {
+        let mut changed = false;
+        for e in 0..list.len() {
+            if budget == 0 {
+                break 'passes;
+            }
+            budget -= 1;
+            let crate::track::Encounter { a, b, t, against } = list[e].clone();
+            let mut other = tracks.clone();
+            crate::track::exchange_after(&mut other, &a, &b, t);
+            let exchanged = cascade_score(&other, params, cancel)?;
+            // The motion's log odds for the exchange: against undoing the tracker's choice,
+            // for putting it back.
+            let motion = if undone[e] { against } else { -against };
+            if exchanged - score + motion > 0.0 {
+                *tracks = other;
+                score = exchanged;
+                undone[e] = !undone[e];
+                changed = true;
+                // Later encounters of either track now belong to the other.
+                for later in &mut list[e + 1..] {
+                    for k in [&mut later.a, &mut later.b] {
+                        crate::link::exchanged(k, &a, &b);
+                    }
                 }
             }
         }
+        if !changed {
+            break;
+        }
     }
-    Ok(undone)
+    Ok(undone.iter().filter(|&&u| u).count())
 }
 
 /// Tracks unlabeled detections ([`crate::track::track_with_open`]) and settles the encounters
