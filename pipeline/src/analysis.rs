@@ -964,7 +964,7 @@ fn weigh_links(
     // [`SECOND_PARENT_SDS`] turn-time spreads from zero): otherwise a parent's sibling, an
     // uncle, fits as well as a second parent.
     let resolved = graph.model.lo >= SECOND_PARENT_SDS * graph.model.blur;
-    let mut extra: Vec<(usize, usize)> = graph
+    let mut extra: BTreeSet<(usize, usize)> = graph
         .pair_support
         .iter()
         .filter(|_| resolved)
@@ -983,8 +983,8 @@ fn weigh_links(
         let adj = adjacency(graph.nodes.len(), &start);
         for ((a, b), count) in cascades.best_fixes(&adj) {
             let (count, together) = (count as f64, cascades.lead(a, b).together as f64);
-            if count >= min_support && count >= min_rate * together && !extra.contains(&(a, b)) {
-                extra.push((a, b));
+            if count >= min_support && count >= min_rate * together {
+                extra.insert((a, b));
             }
         }
     }
@@ -1008,7 +1008,8 @@ fn weigh_links(
             }
         }
     }
-    extra.extend(proposed.iter().copied());
+    let mut extra: Vec<(usize, usize)> =
+        extra.into_iter().chain(proposed.iter().copied()).collect();
     extra.sort_unstable();
     // Where the swarm's links follow distance, a pair's prior moves with how far apart its
     // drones fly ([`crate::spatial`], learned from the pairs the timing labels under the
