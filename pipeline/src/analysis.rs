@@ -964,6 +964,7 @@ fn weigh_links(
     // [`SECOND_PARENT_SDS`] turn-time spreads from zero): otherwise a parent's sibling, an
     // uncle, fits as well as a second parent.
     let resolved = graph.model.lo >= SECOND_PARENT_SDS * graph.model.blur;
+    let start_adj = adjacency(graph.nodes.len(), &start);
     let mut extra: BTreeSet<(usize, usize)> = graph
         .pair_support
         .iter()
@@ -980,8 +981,7 @@ fn weigh_links(
     // its links do, in the share and the count of their manoeuvres together that keep a
     // carried link ([`Cascades::best_fixes`]).
     if with_fixes && resolved {
-        let adj = adjacency(graph.nodes.len(), &start);
-        for ((a, b), count) in cascades.best_fixes(&adj) {
+        for ((a, b), count) in cascades.best_fixes(&start_adj) {
             let (count, together) = (count as f64, cascades.lead(a, b).together as f64);
             if count >= min_support && count >= min_rate * together {
                 extra.insert((a, b));
@@ -996,13 +996,12 @@ fn weigh_links(
     // at posterior odds of [`PROPOSED_LINK_ODDS`] or more, not merely likelier than not.
     let mut proposed: BTreeSet<(usize, usize)> = BTreeSet::new();
     if resolved && let Some((_, hops)) = hops_from_leader(episodes, graph) {
-        let adj = adjacency(graph.nodes.len(), &start);
         for (a, ha) in hops.iter().enumerate() {
             for (b, hb) in hops.iter().enumerate().skip(a + 1) {
                 let (Some(ha), Some(hb)) = (ha, hb) else {
                     continue;
                 };
-                if ha.abs_diff(*hb) == 1 && !adj[a].contains(&b) && !extra.contains(&(a, b)) {
+                if ha.abs_diff(*hb) == 1 && !start_adj[a].contains(&b) && !extra.contains(&(a, b)) {
                     proposed.insert((a, b));
                 }
             }

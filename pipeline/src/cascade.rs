@@ -80,12 +80,12 @@
 //! search's `margin`; its weight is still its posterior). Once the verdict is a mesh, the
 //! search runs a second time with more second parents: every pair whose link explains some
 //! drone's turn better than its links do, best among the links it lacks, in the share and the
-//! number of manoeuvres that keep a carried link ([`Cascades::best_fixes`]); the verdict stays the first
-//! search's, because a tree's uncle that turns within half a hop of the true parent in every
-//! manoeuvre is never refuted by survival, and more candidates let it in too. The search does
-//! not try every pair: a sibling (two drones one hop from the same parent) turns within a
-//! jitter of the other, which timing cannot tell from a link, and the sparse prior keeps it
-//! out.
+//! number of manoeuvres that keep a carried link ([`Cascades::best_fixes`]); the verdict stays
+//! the first search's, because a tree's uncle that turns within half a hop of the true parent
+//! in every manoeuvre is never refuted by survival, and more candidates let it in too. The
+//! search does not try every pair: a sibling (two drones one hop from the same parent) turns
+//! within a jitter of the other, which timing cannot tell from a link, and the sparse prior
+//! keeps it out.
 //!
 //! ## Links that never carry a first arrival
 //! With one leader, a ring's closing link joins the two drones that turn last, at the same
@@ -156,6 +156,16 @@ impl Turn {
     /// The expected time, over both of a missed turn's intervals.
     fn expected(self) -> f64 {
         self.mid() + 0.5 * self.early_share * (self.early - self.lo)
+    }
+
+    /// `f(start)` over the turn's intervals, each by its chance: `f(lo)`, mixed with
+    /// `f(early)` where the turn may lie earlier.
+    fn over_starts(self, f: impl Fn(f64) -> f64) -> f64 {
+        let late = f(self.lo);
+        if self.early_share <= 0.0 {
+            return late;
+        }
+        (1.0 - self.early_share) * late + self.early_share * f(self.early)
     }
 }
 
@@ -359,12 +369,7 @@ impl Cascades {
     /// The density of `me`'s turn given that `p`'s message reached it first: a missed turn's
     /// two intervals weighed by their chances.
     fn parent_density(&self, me: Turn, p: Turn) -> f64 {
-        let late = self.density((me.lo, me.hi), (p.lo, p.hi));
-        if p.early_share <= 0.0 {
-            return late;
-        }
-        let early = self.density((me.lo, me.hi), (p.early, p.hi));
-        (1.0 - p.early_share) * late + p.early_share * early
+        p.over_starts(|lo| self.density((me.lo, me.hi), (lo, p.hi)))
     }
 
     /// The chance that `p`'s message had not reached `me` by its turn. A missed turn's time is
@@ -374,14 +379,7 @@ impl Cascades {
         match (p.seen, self.missed_at_latest) {
             (true, _) => self.survival(me.mid() - p.mid()),
             (false, true) => self.survival(me.mid() - p.hi),
-            (false, false) => {
-                let late = self.mean_survival(me.lo - p.hi, me.hi - p.lo);
-                if p.early_share <= 0.0 {
-                    return late;
-                }
-                let early = self.mean_survival(me.lo - p.hi, me.hi - p.early);
-                (1.0 - p.early_share) * late + p.early_share * early
-            }
+            (false, false) => p.over_starts(|lo| self.mean_survival(me.lo - p.hi, me.hi - lo)),
         }
     }
 
@@ -1115,7 +1113,11 @@ pub(crate) mod tests {
         let (episodes, nodes) = missed_neighbour_of_the_leader(true);
         let mut cascades = Cascades::new(&episodes, &nodes, window_model());
         cascades.impute_missed(&[(0, 1), (0, 2), (1, 2), (1, 3)]);
-        for t in cascades.episodes.iter().flatten().filter(|t| !t.seen) {
+        let missed: Vec<&Turn> = (cascades.episodes.iter().flatten())
+            .filter(|t| !t.seen)
+            .collect();
+        assert_eq!(missed.len(), 4);
+        for t in missed {
             assert!((0.3..0.7).contains(&t.early_share), "{t:?}");
         }
     }
