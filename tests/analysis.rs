@@ -1179,3 +1179,47 @@ fn where_links_follow_distance_a_far_uncle_is_refused_and_a_near_second_parent_k
         );
     }
 }
+
+#[test]
+fn a_doubtful_link_is_weighed_both_ways_and_a_tree_that_may_have_an_extra_link_stays_a_tree() {
+    // Led from its root, a tree's drone now and then turns as well after a drone of its
+    // parent's hop as after its parent: the likelihood keeps that link, but only just. As
+    // kept, the links read as a mesh; with and without the doubtful link, each reading
+    // weighed by its probability, the flight reads as the tree it is.
+    for seed in [9, 10] {
+        let (r, ev) = check(&flight(TopologySpec::Tree, 9, seed));
+        assert_eq!(
+            r.verdict.topology,
+            Topology::Tree,
+            "seed {seed}: {:?}",
+            r.verdict
+        );
+        let note = r
+            .notes
+            .iter()
+            .find(|n| n.starts_with("the links as kept read as mesh"))
+            .unwrap_or_else(|| panic!("seed {seed}: {:?}", r.notes));
+        assert!(
+            note.contains("is doubtful")
+                && note.ends_with(&format!(
+                    "the flight reads as tree ({:.2})",
+                    r.verdict.confidence
+                )),
+            "{note}"
+        );
+        // The graph is the one the likelihood keeps: the extra link stays in it, with its
+        // posterior as its weight.
+        assert_eq!(ev.edges.recall, 1.0, "seed {seed}: {:?}", ev.edges);
+        let doubtful: Vec<_> = r
+            .graph
+            .edges
+            .iter()
+            .filter(|e| e.weight > 0.5 && e.weight < 0.9)
+            .collect();
+        assert_eq!(doubtful.len(), 1, "seed {seed}: {:?}", r.graph.edges);
+        let named = format!("{}–{}", doubtful[0].source, doubtful[0].target);
+        let reversed = format!("{}–{}", doubtful[0].target, doubtful[0].source);
+        assert!(note.contains(&named) || note.contains(&reversed), "{note}");
+        assert!(r.verdict.scores[&Topology::Tree] > r.verdict.scores[&Topology::Mesh]);
+    }
+}

@@ -292,6 +292,7 @@ pub fn analyze(
     let metrics = metrics_from_graph(&graph.nodes, &undirected);
     let (pattern, roles) = pattern_and_roles(&episodes, &graph);
     let mut notes = notes_on(&episodes, &turns, &graph, params);
+    notes.extend(doubtful_note(&graph, &verdict, &episodes, params));
     if verdict.topology == Topology::Unknown {
         notes.push(why_unknown(&turns, &episodes, &graph, &verdict, params));
     }
@@ -373,6 +374,8 @@ fn with_correlation(mut graph: CommGraph, tracks: &[Resampled]) -> CommGraph {
         }
     }
     if added > 0 {
+        // The readings of the doubtful links were of the graph without these.
+        graph.readings.clear();
         graph.notes.push(format!(
             "{added} links come from lagged heading correlation (a drone following another's heading a hop later), not from turns"
         ));
@@ -450,6 +453,58 @@ fn hops_from_leader(
     let g = Undirected::new(&graph.nodes, &links);
     let hops = g.hops_from(g.index_of(&who)?);
     Some((who, hops))
+}
+
+/// Where weighing the doubtful links both ways gave another verdict than the links as kept
+/// do: which links, and what each reading says.
+fn doubtful_note(
+    graph: &CommGraph,
+    verdict: &Verdict,
+    episodes: &[Episode],
+    params: &Params,
+) -> Option<String> {
+    if graph.readings.is_empty() {
+        return None;
+    }
+    let mut kept = graph.clone();
+    kept.readings.clear();
+    let as_kept = verdict_of(&kept, episodes, params);
+    if as_kept.topology == verdict.topology {
+        return None;
+    }
+    // The links some readings keep and others do not.
+    let mut count: BTreeMap<(&str, &str), (usize, f64)> = BTreeMap::new();
+    for r in &graph.readings {
+        for e in r
+            .edges
+            .iter()
+            .filter(|e| !e.basis.starts_with(CLOSURE_BASIS))
+        {
+            let k = if e.source <= e.target {
+                (e.source.as_str(), e.target.as_str())
+            } else {
+                (e.target.as_str(), e.source.as_str())
+            };
+            let c = count.entry(k).or_insert((0, e.weight));
+            c.0 += 1;
+        }
+    }
+    let doubtful: Vec<String> = count
+        .iter()
+        .filter(|(_, c)| c.0 < graph.readings.len())
+        .map(|((a, b), c)| format!("{a}–{b} ({:.2})", c.1))
+        .collect();
+    let (which, ways) = match doubtful.as_slice() {
+        [one] => (format!("link {one} is"), "with and without it"),
+        _ => (
+            format!("links {} are", doubtful.join(", ")),
+            "over every choice of them",
+        ),
+    };
+    Some(format!(
+        "the links as kept read as {} ({:.2}); {which} doubtful, and {ways}, each reading weighed by its probability, the flight reads as {} ({:.2})",
+        as_kept.topology, as_kept.confidence, verdict.topology, verdict.confidence
+    ))
 }
 
 /// Plain-language caveats about what this flight can and cannot show.
@@ -1031,12 +1086,11 @@ fn weigh_links(
     let found = cascades.search(&start, &extra, &shift, &margin, cancel)?;
     let links: Vec<(usize, usize)> = found.iter().map(|f| f.0).collect();
     let carried = cascades.carried(&links);
-    let mut edges = Vec::new();
+    // Every link the search ended with, likely or not: the graph keeps those likelier than not,
+    // and its doubtful ones are weighed both ways for the verdict.
+    let mut all_edges = Vec::new();
     for &((a, b), posterior) in &found {
         let c = carried.get(&(a, b)).copied().unwrap_or_default();
-        if posterior < 0.5 {
-            continue;
-        }
         let (first, lag) = if c.count > 0 {
             let a_led = 2 * c.led_by_first >= c.count;
             (a_led, c.lag_sum / c.count as f64)
@@ -1045,7 +1099,7 @@ fn weigh_links(
             (l >= 0.0, l.abs())
         };
         let (src, dst) = if first { (a, b) } else { (b, a) };
-        edges.push(GraphEdge {
+        all_edges.push(GraphEdge {
             source: graph.nodes[src].clone(),
             target: graph.nodes[dst].clone(),
             weight: posterior,
@@ -1068,6 +1122,117 @@ fn weigh_links(
             },
         });
     }
+    let mut edges: Vec<GraphEdge> = all_edges
+        .iter()
+        .filter(|e| e.weight >= 0.5)
+        .cloned()
+        .collect();
+    let closure = |edges: &[GraphEdge]| {
+        path_closure(
+            edges, &index, graph, episodes, &cascades, &links, &distances,
+        )
+    };
+    let main = closure(&edges);
+    let readings = readings(&all_edges, &closure);
+    if let Some(c) = main {
+        graph.notes.push(c.note);
+        graph.ring_closure = Some(c.ring);
+        edges.extend(c.edge);
+    }
+    graph.readings = readings;
+    graph.edges = edges;
+    Ok(())
+}
+
+/// Most of a graph's doubtful links weighed both ways for the verdict: `2^MAX_DOUBTFUL`
+/// readings of the graph.
+const MAX_DOUBTFUL: usize = 4;
+
+/// A link is doubtful when its posterior is at least this far from 0 and from 1: a reading
+/// without it (or with it) is at least this likely.
+const DOUBT: f64 = 0.1;
+
+/// The readings of a graph whose links `all` carry their posteriors as weights, over its
+/// doubtful links (the [`MAX_DOUBTFUL`] nearest even odds, each [`DOUBT`] or more from
+/// certain): every choice of those links, its probability (the links taken as independent),
+/// its links with the others as the graph keeps them, and, where it is a path, its closing
+/// link. None when no link is doubtful.
+fn readings(
+    all: &[GraphEdge],
+    closure: &dyn Fn(&[GraphEdge]) -> Option<PathClosure>,
+) -> Vec<crate::graph::Reading> {
+    let mut doubtful: Vec<usize> = (0..all.len())
+        .filter(|&i| all[i].weight.min(1.0 - all[i].weight) >= DOUBT)
+        .collect();
+    doubtful.sort_by(|&i, &j| {
+        (all[i].weight - 0.5)
+            .abs()
+            .total_cmp(&(all[j].weight - 0.5).abs())
+            .then(i.cmp(&j))
+    });
+    doubtful.truncate(MAX_DOUBTFUL);
+    if doubtful.is_empty() {
+        return Vec::new();
+    }
+    (0..1usize << doubtful.len())
+        .map(|mask| {
+            let on = |k: usize| mask >> k & 1 == 1;
+            let share = doubtful
+                .iter()
+                .enumerate()
+                .map(|(k, &i)| {
+                    if on(k) {
+                        all[i].weight
+                    } else {
+                        1.0 - all[i].weight
+                    }
+                })
+                .product();
+            let mut edges: Vec<GraphEdge> = all
+                .iter()
+                .enumerate()
+                .filter(|(i, e)| match doubtful.iter().position(|d| d == i) {
+                    Some(k) => on(k),
+                    None => e.weight >= 0.5,
+                })
+                .map(|(_, e)| e.clone())
+                .collect();
+            let mut ring_closure = None;
+            if let Some(c) = closure(&edges) {
+                ring_closure = Some(c.ring);
+                edges.extend(c.edge);
+            }
+            crate::graph::Reading {
+                share,
+                edges,
+                ring_closure,
+            }
+        })
+        .collect()
+}
+
+/// A path's closing link as [`path_closure`] decides it.
+struct PathClosure {
+    /// The ring's probability against the line.
+    ring: f64,
+    /// The closing link, where the ring is likelier than not.
+    edge: Option<GraphEdge>,
+    /// Why, in words.
+    note: String,
+}
+
+/// Where `edges` form a path over the drones they touch, its closing link
+/// ([`ring_closure`]); `links` are the pairs the cascade weighed, from which the distance
+/// prior is learned.
+fn path_closure<'a>(
+    edges: &[GraphEdge],
+    index: &HashMap<&str, usize>,
+    graph: &CommGraph,
+    episodes: &[Episode],
+    cascades: &Cascades,
+    links: &[(usize, usize)],
+    distances: &dyn Fn() -> &'a Vec<Vec<Option<f64>>>,
+) -> Option<PathClosure> {
     let kept: Vec<(usize, usize)> = edges
         .iter()
         .filter_map(|e| {
@@ -1083,6 +1248,12 @@ fn weigh_links(
     active.dedup();
     let local: HashMap<usize, usize> = active.iter().enumerate().map(|(i, &v)| (v, i)).collect();
     let local_links: Vec<(usize, usize)> = kept.iter().map(|(a, b)| (local[a], local[b])).collect();
+    let degree_at_most_two = adjacency(active.len(), &local_links)
+        .iter()
+        .all(|s| s.len() <= 2);
+    if active.len() < 4 || local_links.len() + 1 != active.len() || !degree_at_most_two {
+        return None;
+    }
     let mut sub = Cascades::new(
         episodes,
         &active
@@ -1098,68 +1269,68 @@ fn weigh_links(
     // Whether the closing pair flies as near as linked pairs do, where links follow distance
     // (learned only when there is a path to close: it weighs every pair).
     let learned = std::cell::OnceCell::new();
-    let learn = || learned.get_or_init(|| distance_prior(&cascades, &links, distances()));
+    let learn = || learned.get_or_init(|| distance_prior(cascades, links, distances()));
     let spatial = |a: usize, b: usize| match (learn(), distances()[active[a]][active[b]]) {
         (Some(p), Some(d)) => p.log_ratio(d),
         _ => 0.0,
     };
-    if let Some(c) = ring_closure(&sub, active.len(), &local_links, &spatial) {
-        let (a, b) = (active[c.ends.0], active[c.ends.1]);
-        let (na, nb) = (graph.nodes[a].clone(), graph.nodes[b].clone());
-        let lead = cascades.lead(a, b);
-        let together = lead.together;
-        let (src, dst) = if lead.mean_s >= 0.0 {
-            (&na, &nb)
-        } else {
-            (&nb, &na)
-        };
-        let timing = if c.survival_ll > -1.0 {
-            format!(
-                "{na} and {nb}, the ends of the chain, turn together ({:.2} s apart on average over \
-                 {together} manoeuvres), as a ring's two farthest drones do from any leader and a \
-                 line's ends only from its middle drone",
-                lead.apart_s
-            )
-        } else {
-            format!(
-                "{na} and {nb}, the ends of the chain, do not turn together: a link between them \
-                 would have arrived before they turned (log-likelihood {:.1})",
-                c.survival_ll
-            )
-        };
-        let place = match distances()[a][b] {
-            Some(d) if c.spatial_ll.abs() >= 0.5 => format!(
-                "; they fly {d:.1} m apart, {} for a linked pair here (the distance weighs {:.1}:1 {} the link)",
-                if c.spatial_ll > 0.0 { "near" } else { "far" },
-                c.spatial_ll.abs().exp(),
-                if c.spatial_ll > 0.0 { "for" } else { "against" },
-            ),
-            _ => String::new(),
-        };
-        let why = format!("{timing}{place}");
-        graph.ring_closure = Some(c.ring);
-        graph.notes.push(format!(
-            "ring {:.2}, line {:.2}: the closing link {na}–{nb} never carries a manoeuvre first; {why}",
+    let c = ring_closure(&sub, active.len(), &local_links, &spatial)?;
+    let (a, b) = (active[c.ends.0], active[c.ends.1]);
+    let (na, nb) = (graph.nodes[a].clone(), graph.nodes[b].clone());
+    let lead = cascades.lead(a, b);
+    let together = lead.together;
+    let (src, dst) = if lead.mean_s >= 0.0 {
+        (&na, &nb)
+    } else {
+        (&nb, &na)
+    };
+    let timing = if c.survival_ll > -1.0 {
+        format!(
+            "{na} and {nb}, the ends of the chain, turn together ({:.2} s apart on average over \
+             {together} manoeuvres), as a ring's two farthest drones do from any leader and a \
+             line's ends only from its middle drone",
+            lead.apart_s
+        )
+    } else {
+        format!(
+            "{na} and {nb}, the ends of the chain, do not turn together: a link between them \
+             would have arrived before they turned (log-likelihood {:.1})",
+            c.survival_ll
+        )
+    };
+    let place = match distances()[a][b] {
+        Some(d) if c.spatial_ll.abs() >= 0.5 => format!(
+            "; they fly {d:.1} m apart, {} for a linked pair here (the distance weighs {:.1}:1 {} the link)",
+            if c.spatial_ll > 0.0 { "near" } else { "far" },
+            c.spatial_ll.abs().exp(),
+            if c.spatial_ll > 0.0 { "for" } else { "against" },
+        ),
+        _ => String::new(),
+    };
+    let why = format!("{timing}{place}");
+    Some(PathClosure {
+        ring: c.ring,
+        edge: (c.ring >= 0.5).then(|| GraphEdge {
+            source: src.clone(),
+            target: dst.clone(),
+            weight: c.ring,
+            support: 0,
+            lag_s: lead.apart_s,
+            basis: format!("{CLOSURE_BASIS}: {why}"),
+        }),
+        note: format!(
+            "ring {:.2}, line {:.2}: the closing link {na}–{nb} never carries a manoeuvre \
+             first; {why}",
             c.ring,
             1.0 - c.ring
-        ));
-        if c.ring >= 0.5 {
-            edges.push(GraphEdge {
-                source: src.clone(),
-                target: dst.clone(),
-                weight: c.ring,
-                support: 0,
-                lag_s: lead.apart_s,
-                basis: format!("{CLOSURE_BASIS}: {why}"),
-            });
-        }
-    }
-    graph.edges = edges;
-    Ok(())
+        ),
+    })
 }
 
 /// Classifies a graph over the drones that took part in the episodes, with the caveats of
-/// [`notes_on`] applied to the confidence.
+/// [`notes_on`] applied to the confidence. Where the graph has doubtful links, each template's
+/// score is its expectation over the graph's readings ([`CommGraph::readings`]): a link at
+/// posterior 0.6 is a link in six readings of ten, not a link for sure.
 fn verdict_of(graph: &CommGraph, episodes: &[Episode], params: &Params) -> Verdict {
     let mut active: Vec<&str> = episodes
         .iter()
@@ -1169,30 +1340,44 @@ fn verdict_of(graph: &CommGraph, episodes: &[Episode], params: &Params) -> Verdi
     active.sort_unstable();
     active.dedup();
     let index: HashMap<&str, usize> = active.iter().enumerate().map(|(i, d)| (*d, i)).collect();
-    let links: Vec<(usize, usize, f64)> = graph
-        .edges
-        .iter()
-        .filter_map(|e| {
-            Some((
-                *index.get(e.source.as_str())?,
-                *index.get(e.target.as_str())?,
-                e.weight,
-            ))
-        })
-        .collect();
     let useful = useful_episodes(episodes);
-    let mut verdict = classify(active.len(), &links, useful, params.tau);
-    if let Some(p) = graph.ring_closure {
-        // A path that may close: the ring and the line share the one graph's score, in the
-        // proportion the closing link's evidence gives.
-        let both = [Topology::Ring, Topology::Line]
+    let classified = |edges: &[GraphEdge], ring_closure: Option<f64>| {
+        let links: Vec<(usize, usize, f64)> = edges
             .iter()
-            .filter_map(|t| verdict.scores.get(t).copied())
-            .fold(0.0, f64::max);
-        verdict.scores.insert(Topology::Ring, both * p);
-        verdict.scores.insert(Topology::Line, both * (1.0 - p));
-        verdict.discount(&[], 1.0, params.tau);
+            .filter_map(|e| {
+                Some((
+                    *index.get(e.source.as_str())?,
+                    *index.get(e.target.as_str())?,
+                    e.weight,
+                ))
+            })
+            .collect();
+        let mut verdict = classify(active.len(), &links, useful, params.tau);
+        if let Some(p) = ring_closure {
+            // A path that may close: the ring and the line share the one graph's score, in
+            // the proportion the closing link's evidence gives.
+            let both = [Topology::Ring, Topology::Line]
+                .iter()
+                .filter_map(|t| verdict.scores.get(t).copied())
+                .fold(0.0, f64::max);
+            verdict.scores.insert(Topology::Ring, both * p);
+            verdict.scores.insert(Topology::Line, both * (1.0 - p));
+        }
+        verdict
+    };
+    let mut verdict = classified(&graph.edges, graph.ring_closure);
+    if !graph.readings.is_empty() {
+        // Doubtful links: each template's score over the readings, weighed by how likely each
+        // reading is.
+        verdict.scores.values_mut().for_each(|s| *s = 0.0);
+        for r in &graph.readings {
+            let v = classified(&r.edges, r.ring_closure);
+            for (t, s) in v.scores {
+                *verdict.scores.entry(t).or_default() += r.share * s;
+            }
+        }
     }
+    verdict.discount(&[], 1.0, params.tau);
     let resolution = RESOLUTION_SDS * params.min_delay_sd_s;
     if graph.delay.mean_s < resolution {
         // Hops faster than turn times can be told apart: the order of turns is noise.

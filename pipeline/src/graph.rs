@@ -257,6 +257,20 @@ pub struct CommGraph {
     /// that lie more than two blurs past the window's end: near zero when the learned delay
     /// law holds, large when the window stopped short of the longest hops.
     pub(crate) lags_past_window: f64,
+    /// The graph read both ways over its doubtful links (none when every link is near
+    /// certain): the verdict weighs each reading by its probability.
+    pub(crate) readings: Vec<Reading>,
+}
+
+/// One reading of a graph's doubtful links: which of them it keeps.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Reading {
+    /// Its probability.
+    pub(crate) share: f64,
+    /// Its links.
+    pub(crate) edges: Vec<GraphEdge>,
+    /// Where its links form a path that may close into a ring: the ring's probability.
+    pub(crate) ring_closure: Option<f64>,
 }
 
 /// The delay window is fitted to this quantile of the attributed lags at each end: near the
@@ -633,6 +647,7 @@ pub(crate) fn graph_with_start(
         model,
         notes: Vec::new(),
         ring_closure: None,
+        readings: Vec::new(),
         posteriors,
         lags_past_window,
     })
