@@ -1552,6 +1552,68 @@ mod tests {
     use super::*;
     use crate::turns::TurnEvent;
 
+    fn edge(a: &str, b: &str, weight: f64) -> GraphEdge {
+        GraphEdge {
+            source: a.into(),
+            target: b.into(),
+            weight,
+            support: 1,
+            lag_s: 1.0,
+            basis: CARRIED.into(),
+        }
+    }
+
+    #[test]
+    fn the_readings_choose_every_way_over_the_most_doubtful_links_and_sum_to_one() {
+        // Certain, kept (0.97), and near certain absent (0.04) stay as they are; of the six
+        // doubtful ones, the four nearest even odds are weighed both ways.
+        let all = vec![
+            edge("a", "b", 0.97),
+            edge("a", "c", 0.04),
+            edge("b", "c", 0.55),
+            edge("b", "d", 0.35),
+            edge("c", "d", 0.62),
+            edge("c", "e", 0.45),
+            edge("d", "e", 0.85),
+            edge("d", "f", 0.12),
+        ];
+        let none = |_: &[GraphEdge]| None;
+        let r = readings(&all, &none);
+        assert_eq!(r.len(), 16);
+        let total: f64 = r.iter().map(|x| x.share).sum();
+        assert!((total - 1.0).abs() < 1e-9, "{total}");
+        let has = |x: &crate::graph::Reading, a: &str, b: &str| {
+            x.edges.iter().any(|e| e.source == a && e.target == b)
+        };
+        for x in &r {
+            assert!(has(x, "a", "b") && !has(x, "a", "c"));
+            // The two doubtful links furthest from even odds are taken as the graph keeps them.
+            assert!(has(x, "d", "e") && !has(x, "d", "f"));
+            assert!(x.ring_closure.is_none());
+        }
+        // The reading with all four doubtful links as the graph keeps them (the two likelier
+        // than not in, the two less likely out) is the likeliest, at 0.55·0.65·0.62·0.55.
+        let kept = r.iter().max_by(|x, y| x.share.total_cmp(&y.share)).unwrap();
+        assert!(has(kept, "b", "c") && has(kept, "c", "d"));
+        assert!(!has(kept, "b", "d") && !has(kept, "c", "e"));
+        assert!(
+            (kept.share - 0.55 * 0.65 * 0.62 * 0.55).abs() < 1e-9,
+            "{}",
+            kept.share
+        );
+        // Each doubtful link is in the readings with its own probability in all.
+        let with = |a: &str, b: &str| {
+            r.iter()
+                .filter(|x| has(x, a, b))
+                .map(|x| x.share)
+                .sum::<f64>()
+        };
+        assert!((with("b", "d") - 0.35).abs() < 1e-9);
+        assert!((with("c", "e") - 0.45).abs() < 1e-9);
+        // No doubtful link: no readings, the graph as kept is the verdict's.
+        assert!(readings(&all[..2], &none).is_empty());
+    }
+
     /// Leader 0; drones 1, 2, 3 a hop out; 4, 5, 6 two hops out, each with a parent among the
     /// first three and, by `second`, links to others of them.
     fn same_hop_prior_of(second: &[(usize, usize)], base: f64) -> f64 {
