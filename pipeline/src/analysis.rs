@@ -466,9 +466,7 @@ fn doubtful_note(
     if graph.readings.is_empty() {
         return None;
     }
-    let mut kept = graph.clone();
-    kept.readings.clear();
-    let as_kept = verdict_of(&kept, episodes, params);
+    let as_kept = verdict_over(graph, &[], episodes, params);
     if as_kept.topology == verdict.topology {
         return None;
     }
@@ -1332,6 +1330,17 @@ fn path_closure<'a>(
 /// score is its expectation over the graph's readings ([`CommGraph::readings`]): a link at
 /// posterior 0.6 is a link in six readings of ten, not a link for sure.
 fn verdict_of(graph: &CommGraph, episodes: &[Episode], params: &Params) -> Verdict {
+    verdict_over(graph, &graph.readings, episodes, params)
+}
+
+/// [`verdict_of`] over the given readings of the graph's doubtful links (none: the graph as
+/// kept).
+fn verdict_over(
+    graph: &CommGraph,
+    readings: &[crate::graph::Reading],
+    episodes: &[Episode],
+    params: &Params,
+) -> Verdict {
     let mut active: Vec<&str> = episodes
         .iter()
         .filter(|e| e.is_cascade())
@@ -1366,11 +1375,11 @@ fn verdict_of(graph: &CommGraph, episodes: &[Episode], params: &Params) -> Verdi
         verdict
     };
     let mut verdict = classified(&graph.edges, graph.ring_closure);
-    if !graph.readings.is_empty() {
+    if !readings.is_empty() {
         // Doubtful links: each template's score over the readings, weighed by how likely each
         // reading is.
         verdict.scores.values_mut().for_each(|s| *s = 0.0);
-        for r in &graph.readings {
+        for r in readings {
             let v = classified(&r.edges, r.ring_closure);
             for (t, s) in v.scores {
                 *verdict.scores.entry(t).or_default() += r.share * s;
