@@ -9,7 +9,7 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::atomic::AtomicBool;
 
 use crate::cancel::{Cancel, Cancelled};
-use crate::cascade::{Cascades, adjacency, ring_closure, sigmoid};
+use crate::cascade::{Cascades, adjacency, path_ends, ring_closure, sigmoid};
 use crate::classify::{Verdict, classify};
 use crate::episodes::{Episode, episodes_from_turns};
 use crate::graph::{
@@ -22,7 +22,7 @@ use crate::report::{GraphReport, InputSummary, Pattern, Report, SCHEMA, SegmentR
 use crate::resample::{Resampled, resample};
 use crate::segments::change_points;
 use crate::smooth::smooth_tracks;
-use crate::spatial::{distance_prior, pair_distances};
+use crate::spatial::{DistancePrior, distance_prior, pair_distances};
 use crate::topology::{Edge, Topology};
 use crate::tracks::Tracks;
 use crate::turns::turns_from_tracks;
@@ -1125,9 +1125,17 @@ fn weigh_links(
         .filter(|e| e.weight >= 0.5)
         .cloned()
         .collect();
+    // The distance prior of a closing link, learned over the pairs the search weighed, once
+    // and only if some reading is a path to close (it weighs every pair).
+    let closing_prior = std::cell::OnceCell::new();
+    let learned = || {
+        closing_prior
+            .get_or_init(|| distance_prior(&cascades, &links, distances()))
+            .as_ref()
+    };
     let closure = |edges: &[GraphEdge]| {
         path_closure(
-            edges, &index, graph, episodes, &cascades, &links, &distances,
+            edges, &index, graph, episodes, &cascades, &learned, &distances,
         )
     };
     let main = closure(&edges);
@@ -1220,15 +1228,14 @@ struct PathClosure {
 }
 
 /// Where `edges` form a path over the drones they touch, its closing link
-/// ([`ring_closure`]); `links` are the pairs the cascade weighed, from which the distance
-/// prior is learned.
+/// ([`ring_closure`]), with `learned` the distance prior of a link ([`crate::spatial`]).
 fn path_closure<'a>(
     edges: &[GraphEdge],
     index: &HashMap<&str, usize>,
     graph: &CommGraph,
     episodes: &[Episode],
     cascades: &Cascades,
-    links: &[(usize, usize)],
+    learned: &dyn Fn() -> Option<&'a DistancePrior>,
     distances: &dyn Fn() -> &'a Vec<Vec<Option<f64>>>,
 ) -> Option<PathClosure> {
     let kept: Vec<(usize, usize)> = edges
@@ -1246,12 +1253,8 @@ fn path_closure<'a>(
     active.dedup();
     let local: HashMap<usize, usize> = active.iter().enumerate().map(|(i, &v)| (v, i)).collect();
     let local_links: Vec<(usize, usize)> = kept.iter().map(|(a, b)| (local[a], local[b])).collect();
-    let degree_at_most_two = adjacency(active.len(), &local_links)
-        .iter()
-        .all(|s| s.len() <= 2);
-    if active.len() < 4 || local_links.len() + 1 != active.len() || !degree_at_most_two {
-        return None;
-    }
+    // Only a path has a closing link: nothing to build the drones' cascade for otherwise.
+    path_ends(active.len(), &local_links)?;
     let mut sub = Cascades::new(
         episodes,
         &active
@@ -1264,11 +1267,8 @@ fn path_closure<'a>(
     // As in the search: a turn the detector missed explains its followers, so a closing link
     // is not credited with turns whose parent went unseen.
     sub.impute_missed(&local_links);
-    // Whether the closing pair flies as near as linked pairs do, where links follow distance
-    // (learned only when there is a path to close: it weighs every pair).
-    let learned = std::cell::OnceCell::new();
-    let learn = || learned.get_or_init(|| distance_prior(cascades, links, distances()));
-    let spatial = |a: usize, b: usize| match (learn(), distances()[active[a]][active[b]]) {
+    // Whether the closing pair flies as near as linked pairs do, where links follow distance.
+    let spatial = |a: usize, b: usize| match (learned(), distances()[active[a]][active[b]]) {
         (Some(p), Some(d)) => p.log_ratio(d),
         _ => 0.0,
     };

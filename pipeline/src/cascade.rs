@@ -728,15 +728,9 @@ pub(crate) struct Closure {
     pub(crate) spatial_ll: f64,
 }
 
-/// When `links` form a path over `n` drones whose every episode started at its middle drone,
-/// the odds of the ring that closes it against the line it is. `prior` is the log likelihood
-/// ratio of a link between two drones from where they fly ([`crate::spatial`]; zero for none).
-pub(crate) fn ring_closure(
-    cascades: &Cascades,
-    n: usize,
-    links: &[(usize, usize)],
-    prior: &dyn Fn(usize, usize) -> f64,
-) -> Option<Closure> {
+/// The two ends of `links` where they form one path through all of `n` (at least four)
+/// drones; `None` otherwise.
+pub(crate) fn path_ends(n: usize, links: &[(usize, usize)]) -> Option<(usize, usize)> {
     if n < 4 || links.len() != n - 1 {
         return None;
     }
@@ -757,10 +751,20 @@ pub(crate) fn ring_closure(
         prev = cur;
         order.push(next);
     }
-    let (a, b) = (ends[0], ends[1]);
-    if *order.last()? != b {
-        return None;
-    }
+    (*order.last()? == ends[1]).then_some((ends[0], ends[1]))
+}
+
+/// When `links` form a path over `n` drones whose every episode started at its middle drone,
+/// the odds of the ring that closes it against the line it is. `prior` is the log likelihood
+/// ratio of a link between two drones from where they fly ([`crate::spatial`]; zero for none).
+pub(crate) fn ring_closure(
+    cascades: &Cascades,
+    n: usize,
+    links: &[(usize, usize)],
+    prior: &dyn Fn(usize, usize) -> f64,
+) -> Option<Closure> {
+    let (a, b) = path_ends(n, links)?;
+    let adj = adjacency(n, links);
     // The closing link's evidence: its messages must not have arrived before either end
     // turned. Ends that turn a hop or more apart (a line led from anywhere but its middle, or
     // from changing drones) contradict it; ends that turn together do not.
