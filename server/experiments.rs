@@ -79,6 +79,16 @@ const SHAPES: [TopologySpec; 5] = [
     TopologySpec::Line,
 ];
 
+/// The shapes a row formation led from its central slot can show. A ring laid along a row
+/// closes over a link as long as the row, and led from the row's middle drone it gives the
+/// cascade of a line led from its middle drone: a chain whose ends turn together and fly far
+/// apart. Those two are shown on their own row ([`ROW_CHAINS`]).
+const ROW_SHAPES: [TopologySpec; 3] = [TopologySpec::Star, TopologySpec::Mesh, TopologySpec::Tree];
+
+/// The ring and the line along a row, led from its middle: no reading of turn times or
+/// positions tells one from the other.
+const ROW_CHAINS: [TopologySpec; 2] = [TopologySpec::Ring, TopologySpec::Line];
+
 fn mixed(seed: u64, drones: usize) -> TopologySpec {
     let t = MIXED[(seed as usize) % MIXED.len()].clone();
     if drones < 6 && t == TopologySpec::Tree {
@@ -316,42 +326,87 @@ fn rows(duration: f64) -> Vec<Row> {
     });
     // One leader in formations that are not the paper's, graphs that do not follow distance,
     // and larger swarms ("one leader": the drone in the central slot starts every manoeuvre).
-    for (name, formation, geometric, n) in [
-        ("one leader, grid, mixed", FormationSpec::Grid, true, 9usize),
-        ("one leader, circle, mixed", FormationSpec::Circle, true, 9),
-        ("one leader, row, mixed", FormationSpec::Row, true, 9),
-        ("one leader, V, mixed", FormationSpec::Vee, true, 9),
+    for (name, formation, geometric, n, shapes, target) in [
+        (
+            "one leader, grid, mixed",
+            FormationSpec::Grid,
+            true,
+            9usize,
+            &SHAPES[..],
+            true,
+        ),
+        (
+            "one leader, circle, mixed",
+            FormationSpec::Circle,
+            true,
+            9,
+            &SHAPES,
+            true,
+        ),
+        (
+            "one leader, row: star, mesh, tree",
+            FormationSpec::Row,
+            true,
+            9,
+            &ROW_SHAPES,
+            true,
+        ),
+        (
+            "not identifiable: ring or line along a row, led from its middle drone (a chain whose \
+             ends turn together and fly far apart, either way)",
+            FormationSpec::Row,
+            true,
+            9,
+            &ROW_CHAINS,
+            false,
+        ),
+        (
+            "one leader, V, mixed",
+            FormationSpec::Vee,
+            true,
+            9,
+            &SHAPES,
+            true,
+        ),
         (
             "one leader, random positions, mixed",
             FormationSpec::Random,
             true,
             9,
+            &SHAPES,
+            true,
         ),
         (
             "one leader, links that do not follow distance, mixed",
             FormationSpec::Random,
             false,
             9,
+            &SHAPES,
+            true,
         ),
         (
             "one leader, 20 drones, random positions, mixed",
             FormationSpec::Random,
             true,
             20,
+            &SHAPES,
+            true,
         ),
         (
             "one leader, 50 drones, random positions, mixed",
             FormationSpec::Random,
             true,
             50,
+            &SHAPES,
+            true,
         ),
     ] {
         rows.push(Row {
             name,
             paper: "-",
-            target: true,
+            target,
             config: Box::new(move |s| SimConfig {
-                topology: SHAPES[(s as usize) % SHAPES.len()].clone(),
+                topology: shapes[(s as usize) % shapes.len()].clone(),
                 drones: n,
                 formation,
                 geometric,
