@@ -885,8 +885,8 @@ fn a_drone_given_to_an_uncle_moves_to_the_parent_that_explains_it_as_well_and_fl
     // was hidden through its turns, the arm's tip went to another drone one hop from the hub.
     // Adding its true parent beside that uncle gives the tip two parents, which the survival
     // evidence refutes; removing the uncle first disconnects it. The search moves the link's
-    // end instead.
-    for (seed, all_right) in [(3, true), (14, false), (15, false)] {
+    // end instead (seed 9 reads a tree with the tip on the uncle without the move).
+    for (seed, all_right) in [(3, true), (9, true), (14, false)] {
         let cfg = SimConfig {
             occlusion: 0.3,
             ..flight(TopologySpec::StarArms, 9, seed)

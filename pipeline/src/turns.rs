@@ -9,8 +9,11 @@
 //! samples whose angle reaches `turn_min_deg`, kept when its peak does not exceed
 //! `turn_max_deg`; its time is the centroid of the angle above half the peak (the hump the two
 //! windows make around the turn), which noise moves far less than the highest sample: at 5 cm
-//! of noise the spread of the time's error falls from about 0.10 s to 0.04 s. Two turns of one
-//! drone within `refractory_s` are one (the sharper wins).
+//! of noise the spread of the time's error falls from about 0.10 s to 0.04 s. Next to a gap
+//! the angles stop a window short of the edge, and a turn made within half a window of it shows
+//! only part of its hump: the centroid is taken over the part as wide on both sides of the
+//! peak, which the cut does not pull away from the edge. Two turns of one drone within
+//! `refractory_s` are one (the sharper wins).
 //!
 //! A drone hidden for a while still turned if its heading after the gap differs from its
 //! heading before it by a major angle: such a turn is reported with `hidden_between`, the
@@ -171,7 +174,20 @@ fn turns_in_segment(
         if (k == w && seg_starts_after_gap) || (k + w + 1 == p.len() && seg_ends_before_gap) {
             continue;
         }
-        let t = peak_centroid(&angles, k, w, peak, seg);
+        // The angles begin one window into the segment and end one window before its end. Next
+        // to a gap, a hump still above half its peak where they begin (or end) was cut by the
+        // edge, and its centroid pulled away from it: only the part of the hump as wide on both
+        // sides of the peak is weighed.
+        let (lo, hi) = hump(&angles, k, w, peak);
+        let (first, last) = (w, p.len() - 1 - w);
+        let (lo, hi) =
+            if (lo == first && seg_starts_after_gap) || (hi == last && seg_ends_before_gap) {
+                let m = (k - lo).min(hi - k);
+                (k - m, k + m)
+            } else {
+                (lo, hi)
+            };
+        let t = centroid(&angles, (lo, k, hi), peak, seg);
         out.push(TurnEvent {
             drone: id.to_string(),
             t,
@@ -184,13 +200,11 @@ fn turns_in_segment(
     }
 }
 
-/// The time of the turn whose angle peaks at sample `k`: the centroid of the angle above half
-/// its peak, over the samples around `k` where it stays there, at most `w` samples (one heading
-/// window) either side. The highest sample alone moves with every centimetre of noise (a turn's
-/// angle profile is a broad hump, as wide as the two heading windows); the centroid weighs
-/// every sample of the hump. One turn's hump ends a window from it, so another turn close by
-/// cannot pull the time further than that.
-fn peak_centroid(angles: &[Option<f64>], k: usize, w: usize, peak: f64, seg: &Segment) -> f64 {
+/// The hump of the turn whose angle peaks at sample `k`: the first and last of the samples
+/// around `k` where the angle stays above half its peak, at most `w` samples (one heading
+/// window) either side. One turn's hump ends a window from it, so another turn close by cannot
+/// pull the time further than that.
+fn hump(angles: &[Option<f64>], k: usize, w: usize, peak: f64) -> (usize, usize) {
     let half = 0.5 * peak;
     let above = |j: usize| angles[j].is_some_and(|a| a > half);
     let mut lo = k;
@@ -201,6 +215,20 @@ fn peak_centroid(angles: &[Option<f64>], k: usize, w: usize, peak: f64, seg: &Se
     while hi + 1 < angles.len() && hi < k + w && above(hi + 1) {
         hi += 1;
     }
+    (lo, hi)
+}
+
+/// The time of the turn whose angle peaks at sample `k`: the centroid of the angle above half
+/// its peak over the samples `lo..=hi` of its hump. The highest sample alone moves with every
+/// centimetre of noise (a turn's angle profile is a broad hump, as wide as the two heading
+/// windows); the centroid weighs every sample of the hump.
+fn centroid(
+    angles: &[Option<f64>],
+    (lo, k, hi): (usize, usize, usize),
+    peak: f64,
+    seg: &Segment,
+) -> f64 {
+    let half = 0.5 * peak;
     let (mut weight, mut moment) = (0.0, 0.0);
     for (j, a) in angles.iter().enumerate().take(hi + 1).skip(lo) {
         let above_half = a.map_or(0.0, |a| (a - half).max(0.0));
@@ -395,6 +423,46 @@ mod tests {
             }])
             .is_empty()
         );
+    }
+
+    #[test]
+    fn a_turn_just_after_a_gap_keeps_its_time() {
+        // Hidden from 5 s to 8.2 s, the drone turns at 10 s: its turn angle is known from
+        // 9.7 s on (a window into the segment), so the first 0.45 s of the hump above half its
+        // peak are cut off, which would pull a plain centroid 0.1 s late.
+        let full = corner(90.0);
+        let before = Segment {
+            start: 0,
+            dt_s: 0.05,
+            points: full.points[..100].to_vec(),
+        };
+        let after = Segment {
+            start: 164,
+            dt_s: 0.05,
+            points: full.points[164..].to_vec(),
+        };
+        let e = detect(vec![before, after]);
+        assert_eq!(e.len(), 1, "{e:?}");
+        assert!(e[0].hidden_between.is_none(), "{e:?}");
+        assert!((e[0].t - 10.0).abs() < 0.03, "t = {}", e[0].t);
+        // The same at the other edge: a turn just before the drone is hidden.
+        let mut mirrored = corner(90.0);
+        mirrored.points.reverse();
+        let (early, late) = mirrored.points.split_at(236);
+        let e = detect(vec![
+            Segment {
+                start: 0,
+                dt_s: 0.05,
+                points: early.to_vec(),
+            },
+            Segment {
+                start: 300,
+                dt_s: 0.05,
+                points: late[64..].to_vec(),
+            },
+        ]);
+        assert_eq!(e.len(), 1, "{e:?}");
+        assert!((e[0].t - 9.95).abs() < 0.03, "t = {}", e[0].t);
     }
 
     #[test]
