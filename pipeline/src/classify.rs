@@ -7,7 +7,12 @@
 //! turn the inferred graph into a member of the class, each edit weighed by the evidence it
 //! overrides: removing a link costs its weight (a weak, doubtful link is cheap to drop), adding
 //! or re-attaching one costs [`ADD_COST`]. So one missing or one extra weak link lowers the
-//! confidence a little instead of flipping the verdict. A mesh needs at least
+//! confidence a little instead of flipping the verdict. The line, the star and the tree are
+//! costed from a maximum spanning tree of the links, and from every tree one exchange away (a
+//! link it left out put in, a link of the cycle that closes taken out; the
+//! `MAX_EXCHANGES` strongest left-out links are tried), each template taking its cheapest:
+//! which link of a cycle of equal weights a spanning tree leaves out is arbitrary, and a star
+//! with one extra link between two of its arms is a star whichever way. A mesh needs at least
 //! [`MESH_REDUNDANCY`] links' worth of weight beyond a spanning tree. The scores are scaled by
 //! the amount of evidence (`1 − exp(−episodes / 3)`): one manoeuvre is not enough to be sure of
 //! anything. The best template wins when its score reaches τ; otherwise the verdict is
@@ -128,48 +133,34 @@ pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f
     let mut uf = UnionFind((0..n).collect());
     let mut tree: Vec<Link> = Vec::new();
     let mut redundancy = 0.0;
+    let mut left_out: Vec<Link> = Vec::new();
     for l in &sorted {
         if uf.union(l.a, l.b) {
             tree.push(*l);
         } else {
             redundancy += l.w;
+            left_out.push(*l);
         }
     }
     let components = n - tree.len();
-    let base = redundancy + (components - 1) as f64 * ADD_COST;
-    let mut at: Vec<Vec<f64>> = vec![Vec::new(); n];
-    for l in &tree {
-        at[l.a].push(l.w);
-        at[l.b].push(l.w);
+    let joins = (components - 1) as f64 * ADD_COST;
+    // The tree-like templates from the spanning tree kept, and from every tree one exchange
+    // away (a left-out link in, a link of the cycle it closes out): with links of equal
+    // weight, which link of a cycle the spanning tree leaves out is arbitrary, and a star with
+    // one extra link between two arms is a star whichever way.
+    let mut best = tree_like(n, &tree, redundancy + joins);
+    for e in left_out.iter().take(MAX_EXCHANGES) {
+        for (i, f) in cycle_of(n, &tree, e) {
+            let mut other = tree.clone();
+            other[i] = *e;
+            let costs = tree_like(n, &other, redundancy - e.w + f.w + joins);
+            for (b, c) in best.iter_mut().zip(costs) {
+                *b = b.min(c);
+            }
+        }
     }
-    // Cost of bringing a node down to degree 2: drop its weakest extra links and re-attach them.
-    let fix: Vec<f64> = at
-        .iter_mut()
-        .map(|ws| {
-            ws.sort_by(f64::total_cmp);
-            let extra = ws.len().saturating_sub(2);
-            ws[..extra].iter().map(|w| w + ADD_COST).sum()
-        })
-        .collect();
-    let branching = at.iter().filter(|ws| ws.len() >= 3).count();
-    let weakest = tree.iter().map(|l| l.w).fold(1.0, f64::min);
-    let rewire = ADD_COST + weakest;
-    let fix_total: f64 = fix.iter().sum();
-    let hub_fix = fix.iter().copied().fold(0.0, f64::max);
-
-    let line = base + fix_total;
-    let star = if branching >= 1 {
-        base + fix_total - hub_fix
-    } else {
-        base + rewire
-    };
-    let tree_cost = match branching {
-        0 => base + 2.0 * rewire,
-        1 => base + rewire,
-        _ => base,
-    };
-    let mesh =
-        (components - 1) as f64 * ADD_COST + (MESH_REDUNDANCY - redundancy).max(0.0) * ADD_COST;
+    let [line, star, tree_cost] = best;
+    let mesh = joins + (MESH_REDUNDANCY - redundancy).max(0.0) * ADD_COST;
     let ring = ring_cost(n, &links);
 
     for (t, cost) in [
@@ -188,6 +179,76 @@ pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f
     };
     verdict.discount(&[], 1.0, tau);
     verdict
+}
+
+/// Left-out links tried in exchanges with the spanning tree, strongest first.
+const MAX_EXCHANGES: usize = 16;
+
+/// The links of `tree` (with their indices) on the path between the ends of `e`: the cycle `e`
+/// closes. Empty where its ends are not connected by the tree.
+fn cycle_of(n: usize, tree: &[Link], e: &Link) -> Vec<(usize, Link)> {
+    let mut adj: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
+    for (i, l) in tree.iter().enumerate() {
+        adj[l.a].push((l.b, i));
+        adj[l.b].push((l.a, i));
+    }
+    // Breadth first from one end, remembering the link each node was reached by.
+    let mut via: Vec<Option<usize>> = vec![None; n];
+    let mut seen = vec![false; n];
+    let mut queue = std::collections::VecDeque::from([e.a]);
+    seen[e.a] = true;
+    while let Some(v) = queue.pop_front() {
+        for &(u, i) in &adj[v] {
+            if !seen[u] {
+                seen[u] = true;
+                via[u] = Some(i);
+                queue.push_back(u);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    let mut v = e.b;
+    while let Some(i) = via[v] {
+        out.push((i, tree[i]));
+        v = if tree[i].a == v { tree[i].b } else { tree[i].a };
+    }
+    out
+}
+
+/// The costs of the line, the star and the tree from the spanning tree `tree`, `base` being
+/// the cost of what lies outside it (links left out, components joined).
+fn tree_like(n: usize, tree: &[Link], base: f64) -> [f64; 3] {
+    let mut at: Vec<Vec<f64>> = vec![Vec::new(); n];
+    for l in tree {
+        at[l.a].push(l.w);
+        at[l.b].push(l.w);
+    }
+    // Cost of bringing a node down to degree 2: drop its weakest extra links and re-attach them.
+    let fix: Vec<f64> = at
+        .iter_mut()
+        .map(|ws| {
+            ws.sort_by(f64::total_cmp);
+            let extra = ws.len().saturating_sub(2);
+            ws[..extra].iter().map(|w| w + ADD_COST).sum()
+        })
+        .collect();
+    let branching = at.iter().filter(|ws| ws.len() >= 3).count();
+    let weakest = tree.iter().map(|l| l.w).fold(1.0, f64::min);
+    let rewire = ADD_COST + weakest;
+    let fix_total: f64 = fix.iter().sum();
+    let hub_fix = fix.iter().copied().fold(0.0, f64::max);
+    let line = base + fix_total;
+    let star = if branching >= 1 {
+        base + fix_total - hub_fix
+    } else {
+        base + rewire
+    };
+    let tree_cost = match branching {
+        0 => base + 2.0 * rewire,
+        1 => base + rewire,
+        _ => base,
+    };
+    [line, star, tree_cost]
 }
 
 impl Verdict {
@@ -309,6 +370,38 @@ mod tests {
         );
         check(7, &tree(7), Topology::Tree);
         check(15, &tree(15), Topology::Tree);
+    }
+
+    #[test]
+    fn which_link_of_a_cycle_is_left_out_is_the_templates_choice_not_the_input_order() {
+        // A star with four arms and one full-weight link between two arms' first drones: the
+        // triangle hub–1–2 has equal weights, so the spanning tree may keep 1–2 and leave out
+        // a hub link, which reads as two hubs (a tree). Dropping 1–2 instead gives the star.
+        let arms: Vec<(usize, usize)> = (1..=4).flat_map(|a| [(0, a), (a, a + 4)]).collect();
+        let scores = |extra_first: bool| {
+            let mut l: Vec<(usize, usize, f64)> = arms.iter().map(|&(a, b)| (a, b, 0.9)).collect();
+            if extra_first {
+                l.insert(0, (1, 2, 0.9));
+            } else {
+                l.push((1, 2, 0.9));
+            }
+            classify(9, &l, 20, 0.5).scores
+        };
+        let (first, last) = (scores(true), scores(false));
+        for t in [
+            Topology::Star,
+            Topology::Tree,
+            Topology::Line,
+            Topology::Mesh,
+        ] {
+            assert_eq!(first[&t], last[&t], "{t}: {first:?} {last:?}");
+        }
+        let evidence = 1.0 - (-20.0f64 / 3.0).exp();
+        // One link dropped: the star's cost is that link's weight.
+        assert!(
+            (first[&Topology::Star] - evidence * (-1.0f64).exp()).abs() < 1e-9,
+            "{first:?}"
+        );
     }
 
     #[test]
