@@ -149,8 +149,13 @@ pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f
     // weight, which link of a cycle the spanning tree leaves out is arbitrary, and a star with
     // one extra link between two arms is a star whichever way.
     let mut best = tree_like(n, &tree, redundancy + joins);
+    let mut tree_adj: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
+    for (i, l) in tree.iter().enumerate() {
+        tree_adj[l.a].push((l.b, i));
+        tree_adj[l.b].push((l.a, i));
+    }
     for e in left_out.iter().take(MAX_EXCHANGES) {
-        for (i, f) in cycle_of(n, &tree, e) {
+        for (i, f) in cycle_of(&tree_adj, &tree, e) {
             let mut other = tree.clone();
             other[i] = *e;
             let costs = tree_like(n, &other, redundancy - e.w + f.w + joins);
@@ -185,13 +190,10 @@ pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f
 const MAX_EXCHANGES: usize = 16;
 
 /// The links of `tree` (with their indices) on the path between the ends of `e`: the cycle `e`
-/// closes. Empty where its ends are not connected by the tree.
-fn cycle_of(n: usize, tree: &[Link], e: &Link) -> Vec<(usize, Link)> {
-    let mut adj: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
-    for (i, l) in tree.iter().enumerate() {
-        adj[l.a].push((l.b, i));
-        adj[l.b].push((l.a, i));
-    }
+/// closes. `adj` holds each node's (neighbour, link index) in `tree`. Empty where its ends are
+/// not connected by the tree.
+fn cycle_of(adj: &[Vec<(usize, usize)>], tree: &[Link], e: &Link) -> Vec<(usize, Link)> {
+    let n = adj.len();
     // Breadth first from one end, remembering the link each node was reached by.
     let mut via: Vec<Option<usize>> = vec![None; n];
     let mut seen = vec![false; n];

@@ -346,6 +346,15 @@ mod tests {
         }
     }
 
+    /// A piece of a 20 Hz track: `points`, the first at sample `start`.
+    fn piece(points: &[[f64; 3]], start: i64) -> Segment {
+        Segment {
+            start,
+            dt_s: 0.05,
+            points: points.to_vec(),
+        }
+    }
+
     fn detect(segments: Vec<Segment>) -> Vec<TurnEvent> {
         turns_from_tracks(
             &[Resampled {
@@ -431,17 +440,10 @@ mod tests {
         // 9.7 s on (a window into the segment), so the first 0.45 s of the hump above half its
         // peak are cut off, which would pull a plain centroid 0.1 s late.
         let full = corner(90.0);
-        let before = Segment {
-            start: 0,
-            dt_s: 0.05,
-            points: full.points[..100].to_vec(),
-        };
-        let after = Segment {
-            start: 164,
-            dt_s: 0.05,
-            points: full.points[164..].to_vec(),
-        };
-        let e = detect(vec![before, after]);
+        let e = detect(vec![
+            piece(&full.points[..100], 0),
+            piece(&full.points[164..], 164),
+        ]);
         assert_eq!(e.len(), 1, "{e:?}");
         assert!(e[0].hidden_between.is_none(), "{e:?}");
         assert!((e[0].t - 10.0).abs() < 0.03, "t = {}", e[0].t);
@@ -449,18 +451,7 @@ mod tests {
         let mut mirrored = corner(90.0);
         mirrored.points.reverse();
         let (early, late) = mirrored.points.split_at(236);
-        let e = detect(vec![
-            Segment {
-                start: 0,
-                dt_s: 0.05,
-                points: early.to_vec(),
-            },
-            Segment {
-                start: 300,
-                dt_s: 0.05,
-                points: late[64..].to_vec(),
-            },
-        ]);
+        let e = detect(vec![piece(early, 0), piece(&late[64..], 300)]);
         assert_eq!(e.len(), 1, "{e:?}");
         assert!((e[0].t - 9.95).abs() < 0.03, "t = {}", e[0].t);
     }
@@ -468,16 +459,8 @@ mod tests {
     #[test]
     fn a_turn_while_hidden_is_reported_with_its_bounds() {
         let full = corner(90.0);
-        let before = Segment {
-            start: 0,
-            dt_s: 0.05,
-            points: full.points[..180].to_vec(),
-        }; // to 8.95 s
-        let after = Segment {
-            start: 240,
-            dt_s: 0.05,
-            points: full.points[240..].to_vec(),
-        }; // from 12 s
+        let before = piece(&full.points[..180], 0); // to 8.95 s
+        let after = piece(&full.points[240..], 240); // from 12 s
         let e = detect(vec![before, after]);
         assert_eq!(e.len(), 1, "{e:?}");
         let [lo, hi] = e[0].hidden_between.expect("hidden");
