@@ -6,7 +6,7 @@
 //! figures are its "percentage of pattern" per experiment (section 5.1); its turn precision and
 //! recall were 73-76 %.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::AtomicBool;
@@ -482,8 +482,10 @@ struct Outcome {
     found: Topology,
     confidence: f64,
     /// Whether the likeliest template (the one the confidence belongs to, named or, below τ,
-    /// not) is the truth.
-    best_right: bool,
+    /// not) is the truth: 1 or 0, or `1/k` where `k` templates share the top score and the
+    /// truth is among them (a verdict that gives five templates 0.2 each is right a fifth of
+    /// the time).
+    best_right: f64,
     precision: f64,
     f1: f64,
     turn_p: f64,
@@ -550,7 +552,7 @@ fn run_one(cfg: &SimConfig, params: &Params, keep: Option<&Path>) -> anyhow::Res
         truth: ev.segments.is_none().then_some(ev.truth_topology),
         found: report.verdict.topology,
         confidence: report.verdict.confidence,
-        best_right: report.verdict.likeliest().0 == ev.truth_topology,
+        best_right: share_of_top(&report.verdict.scores, ev.truth_topology),
         precision: ev.edges.precision,
         f1: ev.edges.f1,
         turn_p: ev.turns.precision,
@@ -1043,6 +1045,21 @@ pub fn run(args: &ExperimentsArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `1/k` if `truth` is among the `k` templates that share the top score, else 0.
+fn share_of_top(scores: &BTreeMap<Topology, f64>, truth: Topology) -> f64 {
+    let top = scores.values().copied().fold(f64::NEG_INFINITY, f64::max);
+    let tied: Vec<Topology> = scores
+        .iter()
+        .filter(|&(_, &s)| s >= top - 1e-12)
+        .map(|(&t, _)| t)
+        .collect();
+    if tied.contains(&truth) {
+        1.0 / tied.len() as f64
+    } else {
+        0.0
+    }
+}
+
 const LABELS: [Topology; 6] = Topology::ALL;
 
 /// Truth × verdict over every run without a change of topology.
@@ -1093,7 +1110,7 @@ fn calibration_table(runs: &[&Outcome]) -> String {
             continue;
         }
         let conf = bin.iter().map(|o| o.confidence).sum::<f64>() / bin.len() as f64;
-        let right = bin.iter().filter(|o| o.best_right).count() as f64 / bin.len() as f64;
+        let right = bin.iter().map(|o| o.best_right).sum::<f64>() / bin.len() as f64;
         ece += (conf - right).abs() * bin.len() as f64;
         let _ = writeln!(
             out,

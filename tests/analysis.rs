@@ -313,17 +313,37 @@ fn degenerate_input_gives_unknown_or_a_clear_error() {
         assert!(r.turns.is_empty(), "hover {hover}");
         assert!(r.graph.edges.is_empty());
     }
-    // Everybody turning at once: no order, no graph to read.
-    let cfg = SimConfig {
-        delay: DelaySpec::uniform(0.001, 0.0),
-        ..flight(TopologySpec::Ring, 9, 31)
-    };
-    let (r, _) = check(&cfg);
-    assert!(
-        r.verdict.topology == Topology::Unknown || r.verdict.confidence < 0.8,
-        "{:?}",
-        r.verdict
-    );
+    // Everybody turning at once, or hops shorter than turn times resolve: no order, no graph
+    // to read, and no template likelier than another (the graph read from noise is full of
+    // links, a mesh, and must not say so).
+    for (delay, topology, seed) in [
+        (0.001, TopologySpec::Ring, 31),
+        (0.02, TopologySpec::Star, 32),
+        (0.02, TopologySpec::Line, 33),
+    ] {
+        let cfg = SimConfig {
+            delay: DelaySpec::uniform(delay, 0.3 * delay),
+            ..flight(topology, 9, seed)
+        };
+        let (r, _) = check(&cfg);
+        assert_eq!(
+            r.verdict.topology,
+            Topology::Unknown,
+            "{delay}: {:?}",
+            r.verdict
+        );
+        assert_eq!(r.verdict.scores.len(), 5, "{:?}", r.verdict);
+        for (t, s) in &r.verdict.scores {
+            assert!((s - 0.2).abs() < 1e-9, "{delay}: {t} {s}");
+        }
+        assert!(
+            r.notes
+                .iter()
+                .any(|n| n.contains("who turned first is noise")),
+            "{delay}: {:?}",
+            r.notes
+        );
+    }
 }
 
 #[test]

@@ -515,7 +515,7 @@ fn notes_on(
     let mut notes = Vec::new();
     if graph.delay.mean_s < RESOLUTION_SDS * params.min_delay_sd_s && !episodes.is_empty() {
         notes.push(format!(
-            "the per-hop delay ({:.3} s) is below what turn times resolve ({:.2} s): who turned first is noise, so the verdict is discounted",
+            "the per-hop delay ({:.3} s) is below what turn times resolve ({:.2} s): who turned first is noise, so every template is as likely as another",
             graph.delay.mean_s,
             RESOLUTION_SDS * params.min_delay_sd_s
         ));
@@ -1387,21 +1387,14 @@ fn verdict_over(
         }
     }
     verdict.discount(&[], 1.0, params.tau);
-    let resolution = RESOLUTION_SDS * params.min_delay_sd_s;
-    if graph.delay.mean_s < resolution {
-        // Hops faster than turn times can be told apart: the order of turns is noise.
-        let all = [
-            Topology::Star,
-            Topology::Ring,
-            Topology::Mesh,
-            Topology::Tree,
-            Topology::Line,
-        ];
-        verdict.discount(
-            &all,
-            (graph.delay.mean_s / resolution).clamp(0.0, 1.0),
-            params.tau,
-        );
+    if graph.delay.mean_s < RESOLUTION_SDS * params.min_delay_sd_s {
+        // Hops faster than turn times can be told apart: the order of turns is noise, and so is
+        // any graph read from it (noise adds links, so it reads as a mesh). No template is
+        // likelier than another.
+        let prior = 1.0 / Topology::TEMPLATES.len() as f64;
+        verdict.scores = Topology::TEMPLATES.iter().map(|&t| (t, prior)).collect();
+        verdict.discount(&[], 1.0, params.tau);
+        return verdict;
     }
     if leader_hiding_links(episodes, graph).is_some() {
         // Every manoeuvre took the same paths: a link that was never first cannot be seen,

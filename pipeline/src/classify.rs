@@ -94,16 +94,8 @@ pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f
             w: evidence_of(w),
         })
         .collect();
-    let mut scores: BTreeMap<Topology, f64> = [
-        Topology::Star,
-        Topology::Ring,
-        Topology::Mesh,
-        Topology::Tree,
-        Topology::Line,
-    ]
-    .into_iter()
-    .map(|t| (t, 0.0))
-    .collect();
+    let mut scores: BTreeMap<Topology, f64> =
+        Topology::TEMPLATES.into_iter().map(|t| (t, 0.0)).collect();
     let evidence = 1.0 - (-(episodes as f64) / 3.0).exp();
     if n == 2 && !links.is_empty() {
         // Two drones and their link: a chain of two, whatever else it might grow into.

@@ -37,6 +37,15 @@ impl Topology {
         Topology::Unknown,
     ];
 
+    /// The five templates a verdict weighs (every topology but `Unknown`).
+    pub const TEMPLATES: [Topology; 5] = [
+        Topology::Star,
+        Topology::Ring,
+        Topology::Mesh,
+        Topology::Tree,
+        Topology::Line,
+    ];
+
     /// The lowercase name used in files and reports.
     pub fn as_str(self) -> &'static str {
         match self {
