@@ -10,9 +10,17 @@
 //! `turn_max_deg`; its time is the centroid of the angle above half the peak (the hump the two
 //! windows make around the turn), which noise moves far less than the highest sample: at 5 cm
 //! of noise the spread of the time's error falls from about 0.10 s to 0.04 s. Next to a gap
-//! the angles stop a window short of the edge, and a turn made within half a window of it shows
-//! only part of its hump: the centroid is taken over the part as wide on both sides of the
-//! peak, which the cut does not pull away from the edge. Two turns of one drone within
+//! the angles stop a window short of the edge, and a turn made within half a window of it, or
+//! beyond it, shows only part of its hump, whose centroid lands near the edge. Such a turn is
+//! timed by the corner that explains what is seen: flown at a steady speed, a corner of angle
+//! `θ` at time `τ` gives the angle `φ(|t − τ| / turn_window_s; θ)` at `t` ([`corner_angle`]:
+//! `θ` at the corner, `θ/2` half a window from it whatever `θ`, none a window away), and the
+//! `(τ, θ)` of least squared error over the angles within a window of the peak is taken
+//! ([`corner_fit`]). The far side of the hump, which the cut left whole, then places a corner
+//! that lay beyond the first angle the segment has. At 5 cm of noise the root-mean-square
+//! error of a sharp corner seen again near the edge falls from about 0.26 s to 0.03 s; in
+//! simulated flights with 30 % of drones hidden at times, the spread of the error of turns
+//! timed within 0.2 s of such an edge from 0.29 s to 0.13 s (0.06 s far from any edge). Two turns of one drone within
 //! `refractory_s` are one (the sharper wins).
 //!
 //! A drone hidden for a while still turned if its heading after the gap differs from its
@@ -176,18 +184,15 @@ fn turns_in_segment(
         }
         // The angles begin one window into the segment and end one window before its end. Next
         // to a gap, a hump still above half its peak where they begin (or end) was cut by the
-        // edge, and its centroid pulled away from it: only the part of the hump as wide on both
-        // sides of the peak is weighed.
+        // edge, and its centroid pulled away from the turn: the corner that fits what is seen
+        // times it.
         let (lo, hi) = hump(&angles, k, w, peak);
         let (first, last) = (w, p.len() - 1 - w);
-        let (lo, hi) =
-            if (lo == first && seg_starts_after_gap) || (hi == last && seg_ends_before_gap) {
-                let m = (k - lo).min(hi - k);
-                (k - m, k + m)
-            } else {
-                (lo, hi)
-            };
-        let t = centroid(&angles, (lo, k, hi), peak, seg);
+        let t = if (lo == first && seg_starts_after_gap) || (hi == last && seg_ends_before_gap) {
+            corner_fit(&angles, (first, k, last), w, peak, seg, params)
+        } else {
+            centroid(&angles, (lo, k, hi), peak, seg)
+        };
         out.push(TurnEvent {
             drone: id.to_string(),
             t,
@@ -216,6 +221,86 @@ fn hump(angles: &[Option<f64>], k: usize, w: usize, peak: f64) -> (usize, usize)
         hi += 1;
     }
     (lo, hi)
+}
+
+/// The turn angle `s` windows from a corner of `theta` radians flown at a steady speed: the
+/// heading before is the mean of `1 − s` of the old course and `s` of the new one, the heading
+/// after is the new course (and the mirror image before the corner). Half the corner's angle at
+/// half a window from it, whatever the angle; none a window or more away.
+fn corner_angle(theta: f64, s: f64) -> f64 {
+    if s >= 1.0 {
+        return 0.0;
+    }
+    let (sin, cos) = theta.sin_cos();
+    ((1.0 - s) * sin).atan2((1.0 - s) * cos + s)
+}
+
+/// The time of a turn whose hump a gap's edge cut: the corner (time and angle) whose angle
+/// profile through the two heading windows best fits, in least squares, the angles seen
+/// within a window of the peak. The hump's far side, which the cut left whole, places the
+/// corner even where it lay beyond the first (or last) angle the segment has, where any
+/// centroid of what is left lands at the edge.
+fn corner_fit(
+    angles: &[Option<f64>],
+    (first, k, last): (usize, usize, usize),
+    w: usize,
+    peak: f64,
+    seg: &Segment,
+    params: &Params,
+) -> f64 {
+    let samples: Vec<(f64, f64)> = (k.saturating_sub(w).max(first)..=(k + w).min(last))
+        .filter_map(|j| Some((j as f64, angles[j]?.to_radians())))
+        .collect();
+    let sse = |theta: f64, at: f64| -> f64 {
+        samples
+            .iter()
+            .map(|&(j, a)| {
+                let d = a - corner_angle(theta, (j - at).abs() / w as f64);
+                d * d
+            })
+            .sum()
+    };
+    // The corner lies within a window of the peak (in samples); its angle is at least most of
+    // the highest seen and at most the largest a turn may have.
+    let (lo_theta, hi_theta) = (
+        (0.8 * peak).max(params.turn_min_deg).to_radians(),
+        params.turn_max_deg.max(peak).to_radians(),
+    );
+    let (lo_at, hi_at) = (k as f64 - w as f64, k as f64 + w as f64);
+    // (squared error, corner's sample, corner's angle) over a grid of both.
+    type Grid = (f64, f64, f64);
+    let scan = |mut best: (f64, f64, f64),
+                (at_lo, at_hi, at_step): Grid,
+                (th_lo, th_hi, th_step): Grid| {
+        let mut at = at_lo.max(lo_at);
+        while at <= at_hi.min(hi_at) {
+            let mut theta = th_lo.max(lo_theta);
+            while theta <= th_hi.min(hi_theta) + 1e-9 {
+                let e = sse(theta, at);
+                if e < best.0 {
+                    best = (e, at, theta);
+                }
+                theta += th_step;
+            }
+            at += at_step;
+        }
+        best
+    };
+    // Coarse, then fine around the best.
+    let (at_step, theta_step) = ((w / 20).max(2) as f64, 5f64.to_radians());
+    let (_, at, theta) = scan(
+        (f64::INFINITY, k as f64, peak.to_radians()),
+        (lo_at, hi_at, at_step),
+        (lo_theta, hi_theta, theta_step),
+    );
+    let (_, at, _) = scan(
+        (f64::INFINITY, at, theta),
+        (at - at_step, at + at_step, 0.25),
+        (theta - theta_step, theta + theta_step, 0.5f64.to_radians()),
+    );
+    // Sample index to time, between samples.
+    let base = at.floor().clamp(0.0, (angles.len() - 1) as f64) as usize;
+    seg.time(base) + (at - base as f64) * seg.dt_s
 }
 
 /// The time of the turn whose angle peaks at sample `k`: the centroid of the angle above half
@@ -454,6 +539,59 @@ mod tests {
         let e = detect(vec![piece(early, 0), piece(&late[64..], 300)]);
         assert_eq!(e.len(), 1, "{e:?}");
         assert!((e[0].t - 9.95).abs() < 0.03, "t = {}", e[0].t);
+    }
+
+    /// Zero-mean noise of spread 1, the same for the same `seed`.
+    fn noise(seed: u64) -> f64 {
+        let mut x = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        x ^= x >> 31;
+        ((x >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 12f64.sqrt()
+    }
+
+    #[test]
+    fn a_turn_at_a_gaps_edge_is_timed_by_its_humps_far_side() {
+        // Seen again from 0.2 s before to 0.3 s after the first time a turn angle exists, the
+        // corner at 10 s shows only the far side of its hump (or not much more). With 5 cm of
+        // noise the peak of what is left lands a few samples into the segment, and any centroid
+        // around it at the edge; the far side's fall places the corner.
+        let full = corner(90.0);
+        let mut errors = Vec::new();
+        for (case, first_angle) in [9.8, 9.85, 9.9, 9.95, 10.0, 10.05, 10.1, 10.15, 10.2, 10.3]
+            .into_iter()
+            .enumerate()
+        {
+            for rep in 0..6u64 {
+                let start = ((first_angle - 1.5) / 0.05f64).round() as usize;
+                let noisy: Vec<[f64; 3]> = full.points[start..]
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| {
+                        let seed = ((case as u64 * 16 + rep) * 1000 + i as u64) * 4;
+                        [
+                            p[0] + 0.05 * noise(seed),
+                            p[1] + 0.05 * noise(seed + 1),
+                            p[2],
+                        ]
+                    })
+                    .collect();
+                let e = detect(vec![
+                    piece(&full.points[..100], 0),
+                    piece(&noisy, start as i64),
+                ]);
+                if let Some(v) = e.iter().find(|e| e.hidden_between.is_none()) {
+                    errors.push(v.t - 10.0);
+                }
+            }
+        }
+        // 47 of the 60 are seen (the rest have their peak on the edge, left to the hidden-turn
+        // detector); timed by the centroid of the hump's part about its peak, they were off by
+        // 0.26 s (root mean square), up to 0.64 s.
+        let n = errors.len() as f64;
+        let rms = (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+        assert!(n >= 30.0, "{errors:?}");
+        assert!(rms < 0.08, "rms {rms:.3} s over {n}: {errors:?}");
     }
 
     #[test]
