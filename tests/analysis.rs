@@ -921,6 +921,29 @@ fn a_drone_given_to_an_uncle_moves_to_the_parent_that_explains_it_as_well_and_fl
 }
 
 #[test]
+fn a_parent_lost_behind_a_hidden_turn_is_won_back_where_the_likelihood_has_no_other_candidate() {
+    // A star with arms in the hard conditions (12 drones, 0.3 s per hop ±30 %, 5 cm of noise,
+    // 30 % of the drones hidden at times): hops this short against the turn times' spread give
+    // the search no candidates beyond the attributed links, and the attribution, weighing the
+    // hidden turns of drone 7 as intervals, gave its follower 11 to 7's sibling 9 (a tree at
+    // 1.00, the true graph 22 nats likelier). The link moves its end back to 7.
+    let cfg = SimConfig {
+        topology: TopologySpec::StarArms,
+        drones: 12,
+        seed: 307,
+        delay: DelaySpec::uniform(0.3, 0.09),
+        noise_m: 0.05,
+        occlusion: 0.3,
+        initiator: InitiatorSpec::Random,
+        ..SimConfig::default()
+    };
+    let (r, ev) = check(&cfg);
+    assert_eq!(r.verdict.topology, Topology::Star, "{:?}", r.verdict);
+    assert!(ev.edges.precision >= 0.99, "{:?}", ev.edges);
+    assert!(ev.edges.recall >= 0.99, "{:?}", ev.edges);
+}
+
+#[test]
 fn a_meshs_links_at_one_hop_from_a_fixed_leader_are_inferred_from_where_the_drones_fly() {
     // Led always from drone 1, a mesh's links between two drones the leader reaches at the same
     // hop never carry a manoeuvre first. Where links follow distance, the near ones are

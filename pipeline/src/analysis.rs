@@ -1077,11 +1077,31 @@ fn weigh_links(
         Some(prior) => distances()[a][b].map_or(0.0, |d| prior.log_ratio(d)),
         None => 0.0,
     };
-    let margin = |a: usize, b: usize| match proposed.contains(&(a, b)) {
-        true => PROPOSED_LINK_ODDS.ln(),
-        false => 0.0,
+    // Where a turn was hidden, the attribution weighed an interval, and a first pass that
+    // placed it wrongly can hand its followers to a sibling for good: a drone's parent may
+    // move to another drone the attribution gave a whole turn of it, where the two turned in
+    // some manoeuvre with one of them hidden. Only the likelihood proposes such a move, so it
+    // must reach the odds of a proposed link; it never adds a link.
+    let movable: BTreeSet<(usize, usize)> = graph
+        .pair_support
+        .iter()
+        .filter(|&(&(a, b), &mass)| {
+            mass >= 1.0
+                && !start_adj[a].contains(&b)
+                && extra.binary_search(&(a, b)).is_err()
+                && cascades.hidden_together(a, b)
+        })
+        .map(|(&k, _)| k)
+        .collect();
+    let margin = |a: usize, b: usize| {
+        if proposed.contains(&(a, b)) || movable.contains(&(a, b)) {
+            PROPOSED_LINK_ODDS.ln()
+        } else {
+            0.0
+        }
     };
-    let found = cascades.search(&start, &extra, &shift, &margin, cancel)?;
+    let movable: Vec<(usize, usize)> = movable.iter().copied().collect();
+    let found = cascades.search(&start, &extra, &movable, &shift, &margin, cancel)?;
     let links: Vec<(usize, usize)> = found.iter().map(|f| f.0).collect();
     let carried = cascades.carried(&links);
     // Every link the search ended with, likely or not: the graph keeps those likelier than not,

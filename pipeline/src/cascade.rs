@@ -54,8 +54,14 @@
 //! parent swapped for another candidate), where that gains: a drone given to an uncle that
 //! times as well as its true parent keeps it otherwise, since adding the parent first gives
 //! the drone two parents, which the survival evidence refutes, and removing the uncle first
-//! leaves it with none; the parent's nearness (below) then decides. Each kept link gets its
-//! posterior probability given the others, `σ(ΔlnL + ln(p / (1 − p)))`, as its weight.
+//! leaves it with none; the parent's nearness (below) then decides. A link may also move onto
+//! a pair that is no candidate of its own, where the two drones turned in some manoeuvre with
+//! one of them hidden and the attribution gave the pair a whole turn: weighing a hidden turn
+//! as an interval, the attribution can hand a follower to its parent's sibling, and where the
+//! hops are too short for second parents the search has no other way back. Such a move must
+//! reach the odds of a proposed link (the search's `margin`, below), and never adds a link (the
+//! link it replaced comes back only by moving back). Each kept link gets its posterior
+//! probability given the others, `σ(ΔlnL + ln(p / (1 − p)))`, as its weight.
 //!
 //! The links it may add are second parents: pairs to which the attribution gave, summed over
 //! the manoeuvres, the share of turns that keeps a carried link, without their being the
@@ -523,6 +529,19 @@ impl Cascades {
         gain
     }
 
+    /// Whether `a` and `b` both turned in some episode where one of them was seen only as an
+    /// interval (turned while hidden).
+    pub(crate) fn hidden_together(&self, a: usize, b: usize) -> bool {
+        self.at.iter().enumerate().any(|(e, pos)| {
+            pos[a] != usize::MAX
+                && pos[b] != usize::MAX
+                && [pos[a], pos[b]].iter().any(|&k| {
+                    let t = self.episodes[e][k];
+                    t.seen && t.hi - t.lo > 1e-6
+                })
+        })
+    }
+
     /// Over the episodes where both turned (seen): how many, the mean time from `a`'s turn to
     /// `b`'s, seconds (negative when `b` turned first), and the mean time between them
     /// whichever turned first.
@@ -558,11 +577,15 @@ impl Cascades {
     /// flat prior). A pair with a `margin(a, b)` above zero is linked only where its posterior
     /// log-odds reach that margin, not merely zero. Returns the links with each one's posterior
     /// probability given the others, or [`Cancelled`] once `cancel` is raised (looked at before
-    /// every change).
+    /// every change). A link may also move one of its ends onto a pair of `movable`: a drone's
+    /// parent swapped for another drone that may have been it, which is never added as a link
+    /// of its own (that would give the drone a second parent, which a sibling's or an uncle's
+    /// timing fits as well as a true one's).
     pub(crate) fn search(
         &self,
         start: &[(usize, usize)],
         extra: &[(usize, usize)],
+        movable: &[(usize, usize)],
         shift: &dyn Fn(usize, usize) -> f64,
         margin: &dyn Fn(usize, usize) -> f64,
         cancel: Cancel<'_>,
@@ -571,14 +594,29 @@ impl Cascades {
         let base_odds = self.link_log_odds();
         let odds_of = |a: usize, b: usize| base_odds + shift(a, b);
         let mut adj = adjacency(n, start);
+        let valid = |&&(a, b): &&(usize, usize)| a != b && a < n && b < n;
         let mut candidates: Vec<(usize, usize)> = start
             .iter()
             .chain(extra)
-            .filter(|&&(a, b)| a != b && a < n && b < n)
+            .filter(valid)
             .map(|&(a, b)| key(a, b))
             .collect();
         candidates.sort_unstable();
         candidates.dedup();
+        // Pairs only a move may link, after the others.
+        let mut move_only: Vec<(usize, usize)> = movable
+            .iter()
+            .filter(valid)
+            .map(|&(a, b)| key(a, b))
+            .filter(|c| candidates.binary_search(c).is_err())
+            .collect();
+        move_only.sort_unstable();
+        move_only.dedup();
+        // Which candidates a toggle may link: a pair of `movable` only by a move, and a link
+        // moved onto one only by moving back, so that a move never adds a link.
+        let mut may_add: Vec<bool> = vec![true; candidates.len()];
+        may_add.extend(move_only.iter().map(|_| false));
+        candidates.extend(move_only);
         let mut by_node: Vec<Vec<usize>> = vec![Vec::new(); n];
         for (i, &(a, b)) in candidates.iter().enumerate() {
             by_node[a].push(i);
@@ -612,6 +650,10 @@ impl Cascades {
             let mut changed: Vec<usize> = gains
                 .iter()
                 .enumerate()
+                .filter(|&(i, _)| {
+                    let (a, b) = candidates[i];
+                    may_add[i] || adj[a].contains(&b)
+                })
                 .max_by(|x, y| x.1.total_cmp(y.1))
                 .filter(|&(_, &g)| g > 1e-9)
                 .map(|(i, _)| vec![i])
@@ -651,7 +693,12 @@ impl Cascades {
                 }
                 dirty.iter_mut().for_each(|d| *d = false);
                 match best {
-                    Some((_, i, j)) => changed = vec![i, j],
+                    Some((_, i, j)) => {
+                        if !may_add[j] {
+                            may_add[i] = false;
+                        }
+                        changed = vec![i, j];
+                    }
                     None => break,
                 }
             }
@@ -886,7 +933,7 @@ pub(crate) mod tests {
 
         let without = Cascades::new(&episodes, &nodes, model);
         let kept: Vec<(usize, usize)> = without
-            .search(&start, &[], &|_, _| 0.0, &|_, _| 0.0, Cancel::NEVER)
+            .search(&start, &[], &[], &|_, _| 0.0, &|_, _| 0.0, Cancel::NEVER)
             .unwrap()
             .iter()
             .map(|l| l.0)
@@ -899,7 +946,7 @@ pub(crate) mod tests {
         let mut with = Cascades::new(&episodes, &nodes, model);
         with.impute_missed(&start);
         let found = with
-            .search(&start, &[], &|_, _| 0.0, &|_, _| 0.0, Cancel::NEVER)
+            .search(&start, &[], &[], &|_, _| 0.0, &|_, _| 0.0, Cancel::NEVER)
             .unwrap();
         let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
         assert!(!kept.contains(&uncle), "the uncle stays: {found:?}");
@@ -956,6 +1003,7 @@ pub(crate) mod tests {
             .search(
                 &start,
                 &[(2, 3), (2, 4)],
+                &[],
                 &|_, _| 0.0,
                 &|_, _| 0.0,
                 Cancel::NEVER,
@@ -990,6 +1038,7 @@ pub(crate) mod tests {
                 .search(
                     &start,
                     &[(2, 3)],
+                    &[],
                     &|_, _| 0.0,
                     &|a, b| if (a, b) == (2, 3) { margin } else { 0.0 },
                     Cancel::NEVER,
@@ -1039,7 +1088,7 @@ pub(crate) mod tests {
             _ => 0.0,
         };
         let found = cascades
-            .search(&start, &[(2, 3)], &near, &|_, _| 0.0, Cancel::NEVER)
+            .search(&start, &[(2, 3)], &[], &near, &|_, _| 0.0, Cancel::NEVER)
             .unwrap();
         let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
         assert_eq!(kept, vec![(0, 1), (0, 2), (2, 3)], "{found:?}");
@@ -1096,7 +1145,7 @@ pub(crate) mod tests {
             _ => 0.0,
         };
         let found = cascades
-            .search(&start, &[(1, 3)], &near, &|_, _| 0.0, Cancel::NEVER)
+            .search(&start, &[(1, 3)], &[], &near, &|_, _| 0.0, Cancel::NEVER)
             .unwrap();
         let kept: Vec<(usize, usize)> = found.iter().map(|l| l.0).collect();
         assert_eq!(kept, vec![(0, 1), (0, 2), (1, 3)], "{found:?}");
