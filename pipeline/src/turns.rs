@@ -267,7 +267,8 @@ fn corner_fit(
         params.turn_max_deg.max(peak).to_radians(),
     );
     let (lo_at, hi_at) = (k as f64 - w as f64, k as f64 + w as f64);
-    // (squared error, corner's sample, corner's angle) over a grid of both.
+    // From the best so far, (squared error, corner's sample, corner's angle), the best over a
+    // grid of both, each given as (from, to, step).
     type Grid = (f64, f64, f64);
     let scan = |mut best: (f64, f64, f64),
                 (at_lo, at_hi, at_step): Grid,
