@@ -553,45 +553,61 @@ mod tests {
 
     #[test]
     fn a_turn_at_a_gaps_edge_is_timed_by_its_humps_far_side() {
-        // Seen again from 0.2 s before to 0.3 s after the first time a turn angle exists, the
-        // corner at 10 s shows only the far side of its hump (or not much more). With 5 cm of
-        // noise the peak of what is left lands a few samples into the segment, and any centroid
-        // around it at the edge; the far side's fall places the corner.
+        // Seen again from 0.2 s before to 0.3 s after the first time a turn angle exists (or,
+        // the flight mirrored in time, lost from 0.3 s before to 0.2 s after the last), the
+        // corner shows only the far side of its hump, or not much more. With 5 cm of noise the
+        // peak of what is left lands a few samples into the segment, and any centroid around
+        // it at the edge; the far side's fall places the corner.
+        let jitter = |points: &[[f64; 3]], key: u64| -> Vec<[f64; 3]> {
+            points
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    let seed = (key * 1000 + i as u64) * 4;
+                    [
+                        p[0] + 0.05 * noise(seed),
+                        p[1] + 0.05 * noise(seed + 1),
+                        p[2],
+                    ]
+                })
+                .collect()
+        };
         let full = corner(90.0);
+        let mut mirrored = corner(90.0);
+        mirrored.points.reverse();
         let mut errors = Vec::new();
-        for (case, first_angle) in [9.8, 9.85, 9.9, 9.95, 10.0, 10.05, 10.1, 10.15, 10.2, 10.3]
+        for (case, offset) in [-0.2, -0.15, -0.1, -0.05, 0.0, 0.05, 0.1, 0.15, 0.2, 0.3]
             .into_iter()
             .enumerate()
         {
             for rep in 0..6u64 {
-                let start = ((first_angle - 1.5) / 0.05f64).round() as usize;
-                let noisy: Vec<[f64; 3]> = full.points[start..]
-                    .iter()
-                    .enumerate()
-                    .map(|(i, p)| {
-                        let seed = ((case as u64 * 16 + rep) * 1000 + i as u64) * 4;
-                        [
-                            p[0] + 0.05 * noise(seed),
-                            p[1] + 0.05 * noise(seed + 1),
-                            p[2],
-                        ]
-                    })
-                    .collect();
+                let key = case as u64 * 16 + rep;
+                // After a gap: the first angle at 10 s + offset.
+                let start = ((10.0 + offset - 1.5) / 0.05f64).round() as usize;
                 let e = detect(vec![
                     piece(&full.points[..100], 0),
-                    piece(&noisy, start as i64),
+                    piece(&jitter(&full.points[start..], key), start as i64),
                 ]);
                 if let Some(v) = e.iter().find(|e| e.hidden_between.is_none()) {
                     errors.push(v.t - 10.0);
                 }
+                // Before a gap: the corner at 9.95 s, the last angle at 9.95 s − offset.
+                let end = ((9.95 - offset + 1.5) / 0.05f64).round() as usize;
+                let e = detect(vec![
+                    piece(&jitter(&mirrored.points[..=end], key + 500), 0),
+                    piece(&mirrored.points[300..], 300),
+                ]);
+                if let Some(v) = e.iter().find(|e| e.hidden_between.is_none()) {
+                    errors.push(v.t - 9.95);
+                }
             }
         }
-        // 47 of the 60 are seen (the rest have their peak on the edge, left to the hidden-turn
-        // detector); timed by the centroid of the hump's part about its peak, they were off by
-        // 0.26 s (root mean square), up to 0.64 s.
+        // 97 of the 120 are seen (the rest have their peak on the edge, left to the hidden-turn
+        // detector), within 0.024 s root mean square; timed by the centroid of the hump's part
+        // about its peak, they were off by 0.25 s, up to 0.64 s.
         let n = errors.len() as f64;
         let rms = (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
-        assert!(n >= 30.0, "{errors:?}");
+        assert!(n >= 60.0, "{errors:?}");
         assert!(rms < 0.08, "rms {rms:.3} s over {n}: {errors:?}");
     }
 
