@@ -15,7 +15,12 @@
 //! others' messages had not arrived yet (survival evidence, as in NetRate). `ε` is the density
 //! of a turn whose first message came from a drone whose turn was not seen. A turn made while
 //! hidden enters as the interval it must lie in (the density is averaged over it, the
-//! survival taken at its middle), so an occluded parent still explains its followers. The
+//! survival taken at its middle), so an occluded parent still explains its followers. That
+//! interval is an estimate, narrowed from a first pass of the attribution, which can place it
+//! a second or more from the turn; so its survival evidence is robust to that as a seen turn's
+//! is to a wrong lag: with [`OUTLIER_SHARE`] the hidden turn lay elsewhere, where its message
+//! had arrived or not at even odds (without it, one misplaced hidden parent cost the true graph
+//! 16–33 nats in a manoeuvre, the floor of the survival). The
 //! initiator's turn has no term. The log-likelihood of a graph is the sum of `ln L_v` over
 //! every non-initial turn of every episode. `f` and `S` are robust: [`OUTLIER_SHARE`] of the
 //! lags are taken to follow no law (a turn time measured wrong), spread evenly up to
@@ -383,6 +388,12 @@ impl Cascades {
     /// [`Cascades::missed_at_latest`], taken at the latest time they allow).
     fn parent_survival(&self, me: Turn, p: Turn) -> f64 {
         match (p.seen, self.missed_at_latest) {
+            (true, _) if p.hi - p.lo > 1e-6 => {
+                // A hidden turn's interval is an estimate (narrowed from a first pass): with the
+                // outliers' share it lies elsewhere, where its message had arrived or not at even
+                // odds.
+                (1.0 - OUTLIER_SHARE) * self.survival(me.mid() - p.mid()) + OUTLIER_SHARE * 0.5
+            }
             (true, _) => self.survival(me.mid() - p.mid()),
             (false, true) => self.survival(me.mid() - p.hi),
             (false, false) => p.over_starts(|lo| self.mean_survival(me.lo - p.hi, me.hi - lo)),
@@ -919,6 +930,36 @@ pub(crate) mod tests {
             hi: 1.3,
             blur: 0.05,
         }
+    }
+
+    #[test]
+    fn a_hidden_parent_placed_far_from_its_turn_does_not_sink_its_link() {
+        // The chain 0–1–2 led from 0. In a quarter of the manoeuvres 1 turned hidden, and its
+        // interval was placed 3.4 s early (a first pass can do that), before the manoeuvre
+        // began: 2's lag from it is far past the delay law's tail. Its link to 2 stays likelier
+        // than 2 hearing from 0 two hops away, which every other manoeuvre refutes (by 53 nats;
+        // with the survival taken at the interval's middle alone, the chain lost by 90).
+        let mut delay = delays(0x9e37_79b9_7f4a_7c15);
+        let nodes: Vec<String> = (0..3).map(|i| i.to_string()).collect();
+        let episodes: Vec<Episode> = (0..24)
+            .map(|e| {
+                let t0 = 20.0 * e as f64;
+                let t1 = t0 + delay();
+                let t2 = t1 + delay();
+                let mut one = TurnEvent::seen("1", t1);
+                if e % 4 == 0 {
+                    one.hidden_between = Some([t0 - 3.5, t0 - 3.3]);
+                    one.t = t0 - 3.4;
+                }
+                let mut turns = vec![TurnEvent::seen("0", t0), one, TurnEvent::seen("2", t2)];
+                turns.sort_by(|a, b| a.t.total_cmp(&b.t));
+                Episode { turns }
+            })
+            .collect();
+        let cascades = Cascades::new(&episodes, &nodes, window_model());
+        let chain = cascades.log_posterior(&[(0, 1), (1, 2)]);
+        let skip = cascades.log_posterior(&[(0, 1), (0, 2)]);
+        assert!(chain > skip + 20.0, "chain {chain:.1}, 2 from 0 {skip:.1}");
     }
 
     #[test]
