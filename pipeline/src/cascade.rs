@@ -160,6 +160,11 @@ impl Turn {
         }
     }
 
+    /// A turn seen only as the interval it lay in (made while hidden).
+    fn hidden(self) -> bool {
+        self.seen && self.hi - self.lo > 1e-6
+    }
+
     fn mid(self) -> f64 {
         0.5 * (self.lo + self.hi)
     }
@@ -388,7 +393,7 @@ impl Cascades {
     /// [`Cascades::missed_at_latest`], taken at the latest time they allow).
     fn parent_survival(&self, me: Turn, p: Turn) -> f64 {
         match (p.seen, self.missed_at_latest) {
-            (true, _) if p.hi - p.lo > 1e-6 => {
+            (true, _) if p.hidden() => {
                 // A hidden turn's interval is an estimate (narrowed from a first pass): with the
                 // outliers' share it lies elsewhere, where its message had arrived or not at even
                 // odds.
@@ -546,10 +551,9 @@ impl Cascades {
         self.at.iter().enumerate().any(|(e, pos)| {
             pos[a] != usize::MAX
                 && pos[b] != usize::MAX
-                && [pos[a], pos[b]].iter().any(|&k| {
-                    let t = self.episodes[e][k];
-                    t.seen && t.hi - t.lo > 1e-6
-                })
+                && [pos[a], pos[b]]
+                    .iter()
+                    .any(|&k| self.episodes[e][k].hidden())
         })
     }
 

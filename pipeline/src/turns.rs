@@ -18,10 +18,10 @@
 //! `(τ, θ)` of least squared error over the angles within a window of the peak is taken
 //! ([`corner_fit`]). The far side of the hump, which the cut left whole, then places a corner
 //! that lay beyond the first angle the segment has. At 5 cm of noise the root-mean-square
-//! error of a sharp corner seen again near the edge falls from about 0.26 s to 0.03 s; in
+//! error of a sharp corner seen again near the edge falls from about 0.25 s to 0.024 s; in
 //! simulated flights with 30 % of drones hidden at times, the spread of the error of turns
-//! timed within 0.2 s of such an edge from 0.29 s to 0.13 s (0.06 s far from any edge). Two turns of one drone within
-//! `refractory_s` are one (the sharper wins).
+//! timed within 0.2 s of such an edge from 0.29 s to 0.13 s (0.06 s far from any edge). Two
+//! turns of one drone within `refractory_s` are one (the sharper wins).
 //!
 //! A drone hidden for a while still turned if its heading after the gap differs from its
 //! heading before it by a major angle: such a turn is reported with `hidden_between`, the
