@@ -172,8 +172,8 @@ fn tracks_from_file_bytes(
 /// and why there are more tracks than drones when there are.
 pub fn tracker_note(s: &TrackerStats) -> String {
     let mut note = format!(
-        "the tracker formed {} tracks ({} drones in view at most) from {} tracklets: {} joined to an earlier one across a gap, {} swaps undone where two drones passed too close to tell apart, {} close passes decided again by the manoeuvres' timing where the motion could not tell which drone was which",
-        s.tracks, s.in_view, s.tracklets, s.joins, s.swaps, s.settled
+        "the tracker formed {} tracks ({} drones in view at most) from {} tracklets: {} joined to an earlier one across a gap, {} swaps undone where two drones passed too close to tell apart, {} pairs of joins crossed where two drones were unseen together and the motion fits them the other way, {} close passes decided again by the manoeuvres' timing where the motion could not tell which drone was which",
+        s.tracks, s.in_view, s.tracklets, s.joins, s.swaps, s.crossed, s.settled
     );
     if s.tracks > s.in_view {
         let _ = write!(

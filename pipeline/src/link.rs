@@ -45,6 +45,13 @@
 //! ([`OpenEncounter`]): the manoeuvres' timing settles it later
 //! ([`crate::analysis::settle_encounters`]), since a drone's turns follow its own neighbours,
 //! and the labeling whose turns the cascade explains better is likelier by that much.
+//!
+//! **Shared gaps.** Where two identities were unseen at once, their joins across the overlap
+//! may be crossed: the online tracker, coasting a lost drone's track, takes a hidden
+//! neighbour's return within its gate for it, a join this model would refuse but never saw.
+//! [`repair_gaps`] weighs each such pair of joins as made against the crossed pair, crosses
+//! those the motion decides the other way by [`OPEN_ENCOUNTER_LOG_ODDS`] or more, and leaves
+//! open, like the encounters, those it decides by less.
 
 use crate::tracks::TrackPoint;
 
@@ -243,8 +250,9 @@ struct Encounter {
     t_out: f64,
 }
 
-/// Samples of one identity this far apart or more are a gap it was joined across, seconds.
-const GAP_S: f64 = 0.5;
+/// Samples of one identity this far apart or more are a gap it was joined across, seconds: a
+/// few samples missed, shorter than the online tracker coasts (`track_coast_s`).
+const GAP_S: f64 = 0.2;
 
 /// One identity's gap: its last sample before and its first after, by index (`None` before its
 /// first sample or after its last).
@@ -301,24 +309,64 @@ fn gaps(pts: &[TrackPoint], open_ends: bool) -> Vec<Gap> {
 /// For each gap of one identity and each gap (or the time before its first or after its last
 /// sample) of another that overlaps it, the joins as made are weighed against the crossed ones
 /// (each end continued by the other's return; an end with no return is a drone that left, a
-/// return with no end a new drone, each at [`LinkSettings::new_cost`]); where the crossed joins
-/// are within [`OPEN_ENCOUNTER_LOG_ODDS`] of those made, the pair is left open, with the time
-/// after which exchanging the two identities' samples crosses them.
-pub fn open_gaps(identities: &[Vec<TrackPoint>], settings: &LinkSettings) -> Vec<OpenEncounter> {
+/// return with no end a new drone, each at [`LinkSettings::new_cost`]). A join as made is
+/// weighed whatever its cost: the online tracker may have made it while coasting, where a
+/// returning neighbour fell within its gate, and the gate of [`link`] never saw it. A crossing
+/// is only considered where both crossed joins pass that gate.
+///
+/// The crossing the motion prefers by [`OPEN_ENCOUNTER_LOG_ODDS`] or more is made (the two
+/// identities exchange their samples after the later of the two gaps' starts), the most
+/// decided first, and the gaps weighed again, until none is; the crossings then within those
+/// odds of the joins made are left open, with the time after which exchanging the two
+/// identities' samples crosses them. Returns how many were crossed, and those left open.
+pub fn repair_gaps(
+    identities: &mut [Vec<TrackPoint>],
+    settings: &LinkSettings,
+) -> (usize, Vec<OpenEncounter>) {
+    let mut crossed = 0;
+    let mut all = crossings(identities, settings);
+    // Each crossing raises the likelihood of the joins, so this ends; the bound is for safety.
+    for _ in 0..MAX_CROSSINGS_PER_IDENTITY * identities.len() {
+        let most = all
+            .iter()
+            .filter(|c| c.against <= -OPEN_ENCOUNTER_LOG_ODDS)
+            .min_by(|x, y| x.against.total_cmp(&y.against));
+        let Some(&OpenEncounter { a, b, t, .. }) = most else {
+            break;
+        };
+        let Ok([x, y]) = identities.get_disjoint_mut([a, b]) else {
+            break;
+        };
+        exchange_tails(x, y, t);
+        crossed += 1;
+        all = crossings(identities, settings);
+    }
+    all.retain(|c| c.against.abs() < OPEN_ENCOUNTER_LOG_ODDS);
+    (crossed, all)
+}
+
+/// Crossings [`repair_gaps`] makes at most, per identity.
+const MAX_CROSSINGS_PER_IDENTITY: usize = 20;
+
+/// Every pair of overlapping gaps of two identities whose crossed joins both pass the gate, with
+/// the log odds the motion gives against crossing them (negative where it prefers the crossing),
+/// in time order.
+fn crossings(identities: &[Vec<TrackPoint>], settings: &LinkSettings) -> Vec<OpenEncounter> {
     let noise_var = settings.noise_m * settings.noise_m;
     let end_at =
         |pts: &[TrackPoint], k: Option<usize>| k.and_then(|k| fit(&pts[..=k], true, noise_var));
     let start_at =
         |pts: &[TrackPoint], k: Option<usize>| k.and_then(|k| fit(&pts[k..], false, noise_var));
-    // A join's cost against leaving its two sides apart; `None` when the model refuses it.
-    let joined = |end: Option<EndState>, start: Option<EndState>| -> Option<f64> {
+    // A join's cost against leaving its two sides apart; `None` when `gated` and the model
+    // refuses it.
+    let joined = |end: Option<EndState>, start: Option<EndState>, gated: bool| -> Option<f64> {
         match (end, start) {
             (Some(e), Some(s)) => {
-                if s.t - e.t > settings.max_gap_s {
+                if gated && s.t - e.t > settings.max_gap_s {
                     return None;
                 }
                 let (d2, cost) = join(&e, &s, settings);
-                (d2 <= settings.gate).then_some(cost - settings.new_cost)
+                (!gated || d2 <= settings.gate).then_some(cost - settings.new_cost)
             }
             _ => Some(0.0),
         }
@@ -331,7 +379,7 @@ pub fn open_gaps(identities: &[Vec<TrackPoint>], settings: &LinkSettings) -> Vec
             .filter(|g| g.before.is_some() && g.after.is_some())
         {
             let (ea, sa) = (end_at(pa, ga.before), start_at(pa, ga.after));
-            let Some(keep_a) = joined(ea, sa) else {
+            let Some(keep_a) = joined(ea, sa, false) else {
                 continue;
             };
             for (b, pb) in identities.iter().enumerate() {
@@ -344,15 +392,17 @@ pub fn open_gaps(identities: &[Vec<TrackPoint>], settings: &LinkSettings) -> Vec
                         continue;
                     }
                     let (eb, sb) = (end_at(pb, gb.before), start_at(pb, gb.after));
-                    let Some(keep_b) = joined(eb, sb) else {
+                    let Some(keep_b) = joined(eb, sb, false) else {
                         continue;
                     };
-                    let (Some(cross_a), Some(cross_b)) = (joined(ea, sb), joined(eb, sa)) else {
+                    let (Some(cross_a), Some(cross_b)) =
+                        (joined(ea, sb, true), joined(eb, sa, true))
+                    else {
                         continue;
                     };
                     // Costs are −2 ln of densities: the log odds of the crossed joins.
                     let against = ((cross_a + cross_b) - (keep_a + keep_b)) / 2.0;
-                    if against.abs() < OPEN_ENCOUNTER_LOG_ODDS {
+                    if against < OPEN_ENCOUNTER_LOG_ODDS {
                         out.push(OpenEncounter {
                             a,
                             b,
@@ -563,13 +613,52 @@ mod tests {
     fn neighbours_hidden_together_are_left_open_and_far_ones_are_not() {
         // Side by side, 10 cm apart, at the same velocity: the returns fit either way.
         let close = [flight(0.0, 0.0, 0.3, 0.0), flight(0.0, 0.1, 0.3, 0.0)];
-        let open = open_gaps(&close, &settings());
+        let mut close = close;
+        let (crossed, open) = repair_gaps(&mut close, &settings());
+        assert_eq!(crossed, 0);
         assert_eq!(open.len(), 1, "{open:?}");
         assert_eq!((open[0].a, open[0].b), (0, 1));
         assert!((open[0].t - 10.0).abs() < 1e-9, "{open:?}");
         assert!(open[0].against.abs() < 1.0, "{open:?}");
         // Two metres apart: crossing the joins would need a jump no motion explains.
-        let far = [flight(0.0, 0.0, 0.3, 0.0), flight(0.0, 2.0, 0.3, 0.0)];
-        assert!(open_gaps(&far, &settings()).is_empty());
+        let mut far = [flight(0.0, 0.0, 0.3, 0.0), flight(0.0, 2.0, 0.3, 0.0)];
+        assert_eq!(repair_gaps(&mut far, &settings()), (0, Vec::new()));
+    }
+
+    #[test]
+    fn a_return_glued_to_a_neighbour_while_coasting_is_crossed_back_to_its_own_drone() {
+        // Two drones 30 cm apart, flying side by side at 0.3 m/s; drone A is unseen between
+        // 10 and 13 s, drone B between 12.5 and 12.9 s (`flight` leaves out 10–13 s: B's samples
+        // are those of a flight without that gap). The online tracker, coasting B's track
+        // through its short gap, took A's return at 13 s for B: one identity holds B's samples
+        // to 12.5 s and A's from 13 s, the other A's to 10 s and then B's from 12.9 s. The
+        // coasting join needs a 30 cm jump sideways that no motion explains (it is outside the
+        // gate, where the tracker's own gate let it in), the crossed joins need none.
+        let a = flight(0.0, 0.0, 0.3, 0.0);
+        let b: Vec<TrackPoint> = (0..200)
+            .map(|k| f64::from(k) / 10.0)
+            .filter(|t| !(12.5 < *t && *t < 12.9))
+            .map(|t| TrackPoint {
+                t,
+                x: 0.3 * t,
+                y: 0.3,
+                z: 0.5,
+            })
+            .collect();
+        // One drone's samples to `t`, then the other's from its return.
+        let glued = |before: &[TrackPoint], after: &[TrackPoint], t: f64| -> Vec<TrackPoint> {
+            let mut v: Vec<TrackPoint> = before.iter().filter(|p| p.t <= t).copied().collect();
+            v.extend(after.iter().filter(|p| p.t > 12.5));
+            v
+        };
+        let mut ids = [glued(&b, &a, 12.5), glued(&a, &b, 10.0)];
+        let (crossed, _) = repair_gaps(&mut ids, &settings());
+        assert_eq!(crossed, 1);
+        // Each identity is one drone again, whole.
+        let of = |pts: &[TrackPoint], y: f64| pts.iter().all(|p| (p.y - y).abs() < 1e-9);
+        assert!(of(&ids[0], 0.3), "identity 0 should be drone B throughout");
+        assert!(of(&ids[1], 0.0), "identity 1 should be drone A throughout");
+        assert_eq!(ids[0].len(), b.len());
+        assert_eq!(ids[1].len(), a.len());
     }
 }

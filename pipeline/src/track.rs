@@ -15,7 +15,8 @@
 //! given (not the predictions).
 
 use crate::link::{
-    LinkSettings, OpenEncounter, exchange_tails, link, new_drone_cost, open_gaps, repair_encounters,
+    LinkSettings, OpenEncounter, exchange_tails, link, new_drone_cost, repair_encounters,
+    repair_gaps,
 };
 use crate::params::Params;
 use crate::tracks::{Detections, Track, TrackPoint, Tracks};
@@ -198,6 +199,9 @@ pub struct TrackerStats {
     pub joins: usize,
     /// Encounters at which two tracks were swapped back.
     pub swaps: usize,
+    /// Gaps two tracks were unseen through together whose joins were crossed (the motion
+    /// finds the crossed joins likelier by 55 to 1 or more; [`crate::link::repair_gaps`]).
+    pub crossed: usize,
     /// Encounters the motion decided by little that the cascade's timing undid
     /// ([`crate::analysis::settle_encounters`]; 0 when only tracked).
     pub settled: usize,
@@ -456,7 +460,8 @@ pub fn track_with_open(
     // Two detections closer than this can each fall within the other's gate.
     let ambiguous_m = params.track_noise_m * (2.0 * params.track_gate).sqrt();
     let (swaps, mut open) = repair_encounters(&mut identities, ambiguous_m, &settings);
-    open.extend(open_gaps(&identities, &settings));
+    let (crossed, gaps_open) = repair_gaps(&mut identities, &settings);
+    open.extend(gaps_open);
     let mut order: Vec<usize> = (0..identities.len()).collect();
     let first = |p: &[TrackPoint]| p.first().map_or(0.0, |f| f.t);
     order.sort_by(|&a, &b| first(&identities[a]).total_cmp(&first(&identities[b])));
@@ -491,6 +496,7 @@ pub fn track_with_open(
         tracklets: tracklets.len(),
         joins,
         swaps,
+        crossed,
         settled: 0,
         in_view: seen,
         tracks: tracks.tracks.len(),
