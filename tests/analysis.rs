@@ -1115,6 +1115,90 @@ fn a_pass_the_motion_decided_wrong_is_undone_by_the_manoeuvres_timing() {
     assert_eq!(tracked, swapped);
 }
 
+/// An open encounter of tracks `a` and `b` at `t`, the motion's log odds `against` undoing it.
+fn encounter(a: &str, b: &str, t: f64, against: f64) -> swarmtopo_pipeline::track::Encounter {
+    swarmtopo_pipeline::track::Encounter {
+        a: a.to_string(),
+        b: b.to_string(),
+        t,
+        against,
+    }
+}
+
+/// How much the timing favours undoing the open encounter `e` alone in `tracks`: the motion's
+/// odds at which settling it turns from undoing to keeping (halved down to a hundredth of a
+/// nat; 0 where the timing does not favour it at all).
+fn timing_gain(tracks: &Tracks, e: &swarmtopo_pipeline::track::Encounter, params: &Params) -> f64 {
+    use swarmtopo_pipeline::analysis::settle_encounters;
+    use swarmtopo_pipeline::cancel::Cancel;
+    let (mut lo, mut hi) = (0.0f64, 1000.0f64);
+    while hi - lo > 0.01 {
+        let mid = 0.5 * (lo + hi);
+        let mut t = tracks.clone();
+        let probe = swarmtopo_pipeline::track::Encounter {
+            against: mid,
+            ..e.clone()
+        };
+        if settle_encounters(&mut t, &[probe], params, Cancel::NEVER).unwrap() == 1 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
+}
+
+#[test]
+fn a_pass_undone_in_place_of_the_same_pairs_later_one_is_moved_to_it() {
+    use swarmtopo_pipeline::analysis::settle_encounters;
+    use swarmtopo_pipeline::cancel::Cancel;
+    use swarmtopo_pipeline::track::exchange_after;
+    let run = simulate(&flight(TopologySpec::Ring, 9, 21)).unwrap();
+    let truth = tracks(&run).clone();
+    let ids: Vec<String> = truth.tracks.iter().map(|t| t.id.clone()).collect();
+    let cancel = Cancel::NEVER;
+    let params = Params::default();
+    let at = encounter;
+    // Two drones passed close twice, at 60 and at 120 s; the tracker went wrong at the second
+    // pass only. Undoing the first pass also gains (each drone has its own turns after 120 s
+    // then, at the cost of those between), and, weighed in time order, it is undone first;
+    // with the motion's odds against undoing the second put above what undoing it then gains
+    // (`single`) and below what moving the exchange to it gains (`moved`), neither decision
+    // alone can then be changed for the better.
+    let mut tried = 0;
+    for (i, j) in [(0, 2), (0, 4), (1, 5), (3, 7), (2, 6)] {
+        let (a, b) = (ids[i].as_str(), ids[j].as_str());
+        let mut tracked = truth.clone();
+        exchange_after(&mut tracked, a, b, 120.0);
+        let first = timing_gain(&tracked, &at(a, b, 60.0, 0.0), &params);
+        let second = timing_gain(&tracked, &at(a, b, 120.0, 0.0), &params);
+        let mut between = tracked.clone();
+        exchange_after(&mut between, a, b, 60.0);
+        let single = timing_gain(&between, &at(a, b, 120.0, 0.0), &params);
+        let moved = second - first;
+        if first < 0.5 || moved < single + 1.0 {
+            continue;
+        }
+        tried += 1;
+        let against = 0.5 * (single + moved);
+        let list = [at(a, b, 60.0, 0.0), at(a, b, 120.0, against)];
+        // Each step alone loses from where the first undoing leaves it.
+        let mut stuck = between.clone();
+        assert_eq!(
+            settle_encounters(&mut stuck, &list[1..], &params, cancel).unwrap(),
+            0
+        );
+        let mut settled = tracked.clone();
+        let undone = settle_encounters(&mut settled, &list, &params, cancel).unwrap();
+        assert_eq!(undone, 1, "{a} {b}: {first:.2} {second:.2} {single:.2}");
+        assert!(
+            settled == truth,
+            "{a} {b}: the drones are not themselves again ({first:.2} {second:.2} {single:.2})"
+        );
+    }
+    assert!(tried > 0, "no pair whose first pass gains and traps");
+}
+
 #[test]
 fn a_pass_decided_again_once_a_later_one_is_settled_gives_each_drone_back_its_own_turns() {
     use swarmtopo_pipeline::analysis::settle_encounters;
@@ -1125,31 +1209,7 @@ fn a_pass_decided_again_once_a_later_one_is_settled_gives_each_drone_back_its_ow
     let ids: Vec<String> = truth.tracks.iter().map(|t| t.id.clone()).collect();
     let cancel = Cancel::NEVER;
     let params = Params::default();
-    let encounter = |a: &str, b: &str, t: f64, against: f64| Encounter {
-        a: a.to_string(),
-        b: b.to_string(),
-        t,
-        against,
-    };
-    // How much the timing favours undoing `e` alone in `tracks`: the motion's odds at which
-    // settling it turns from undoing to keeping (halved down to a hundredth of a nat).
-    let gain = |tracks: &Tracks, e: &Encounter| {
-        let (mut lo, mut hi) = (0.0f64, 1000.0f64);
-        while hi - lo > 0.01 {
-            let mid = 0.5 * (lo + hi);
-            let mut t = tracks.clone();
-            let probe = Encounter {
-                against: mid,
-                ..e.clone()
-            };
-            if settle_encounters(&mut t, &[probe], &params, cancel).unwrap() == 1 {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        lo
-    };
+    let gain = |tracks: &Tracks, e: &Encounter| timing_gain(tracks, e, &params);
     // Two wrong decisions on one drone: a–b at 60 s and a–c at 130 s. With the second still
     // wrong, the timing favours undoing the first less than once the second is undone; the
     // motion's odds against undoing the first are put between the two.

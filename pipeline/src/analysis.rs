@@ -646,6 +646,11 @@ pub const SETTLE_PASSES: usize = 3;
 /// encounters are weighed again, in up to [`SETTLE_PASSES`] passes, each against the others as
 /// they then stand (an undone one is put back when the timing no longer outweighs the motion),
 /// until a pass changes nothing: each step raises the joint log-odds of motion and timing.
+/// Undoing an earlier pass of two tracks can gain where the tracker's mistake was at a later
+/// pass of the same two (each drone then has its own turns after the later one, at the cost of
+/// those between), and once it is undone, neither it nor the later one alone can be changed
+/// for the better; so an undone encounter that cannot be put back alone is also weighed moved
+/// to each other encounter of the same pair (put back, and that one undone, in one step).
 /// Returns how many are undone in the end.
 ///
 /// # Errors
@@ -676,6 +681,16 @@ pub fn settle_encounters(
     let mut score = cascade_score(tracks, params, cancel)?;
     // Whether each encounter is now the other way from the tracker's choice.
     let mut undone = vec![false; list.len()];
+    // Later encounters of either track belong to the other once the two exchange their futures
+    // after encounter `e`.
+    let rename_after = |list: &mut [crate::track::Encounter], e: usize, a: &str, b: &str| {
+        let (a, b) = (a.to_string(), b.to_string());
+        for later in &mut list[e + 1..] {
+            for k in [&mut later.a, &mut later.b] {
+                crate::link::exchanged(k, &a, &b);
+            }
+        }
+    };
     'passes: for _ in 0..SETTLE_PASSES {
         let mut changed = false;
         for e in 0..list.len() {
@@ -695,11 +710,40 @@ pub fn settle_encounters(
                 score = exchanged;
                 undone[e] = !undone[e];
                 changed = true;
-                // Later encounters of either track now belong to the other.
-                for later in &mut list[e + 1..] {
-                    for k in [&mut later.a, &mut later.b] {
-                        crate::link::exchanged(k, &a, &b);
-                    }
+                rename_after(&mut list, e, &a, &b);
+                continue;
+            }
+            if !undone[e] {
+                continue;
+            }
+            // An undone encounter may be the wrong one of the pair's: the tracker's mistake was at
+            // another encounter of the same two tracks, and undoing this one fixed what came
+            // after that one at the cost of what lay between. Moving the exchange there is two
+            // steps, each of which alone loses.
+            let same_pair =
+                |x: &crate::track::Encounter| (x.a == a && x.b == b) || (x.a == b && x.b == a);
+            for g in 0..list.len() {
+                if g == e || undone[g] || !same_pair(&list[g]) {
+                    continue;
+                }
+                if budget == 0 {
+                    break 'passes;
+                }
+                budget -= 1;
+                let mut moved = tracks.clone();
+                crate::track::exchange_after(&mut moved, &a, &b, t);
+                crate::track::exchange_after(&mut moved, &a, &b, list[g].t);
+                let exchanged = cascade_score(&moved, params, cancel)?;
+                let gain = exchanged - score + against - list[g].against;
+                if gain > 0.0 {
+                    *tracks = moved;
+                    score = exchanged;
+                    undone[e] = false;
+                    undone[g] = true;
+                    changed = true;
+                    rename_after(&mut list, e, &a, &b);
+                    rename_after(&mut list, g, &a, &b);
+                    break;
                 }
             }
         }
