@@ -8,7 +8,8 @@ use swarmtopo_pipeline::{
     AnalysisError, Params, Report, Topology, Track, TrackInput, TrackPoint, Tracks, analyze,
 };
 use swarmtopo_sim::{
-    DelaySpec, InitiatorSpec, SimConfig, SimRun, TopologyChange, TopologySpec, simulate,
+    DelaySpec, FormationSpec, InitiatorSpec, SimConfig, SimRun, TopologyChange, TopologySpec,
+    simulate,
 };
 
 /// A 200 s flight sampled at 10 Hz: short enough for a fast test, long enough for about 14
@@ -1242,6 +1243,48 @@ fn a_pass_decided_again_once_a_later_one_is_settled_gives_each_drone_back_its_ow
         tried > 0,
         "no pair whose first decision depends on the second"
     );
+}
+
+#[test]
+fn under_one_leader_one_link_beyond_a_tree_reads_mesh_unless_it_closes_a_ring() {
+    // Led from one drone, a mesh's links between drones at the same hop from it never carry a
+    // manoeuvre first: these meshes show one link beyond a spanning tree, and read mesh with
+    // more confidence than the 0.55 of a mesh that shows half its expected redundancy.
+    for seed in [4, 20, 23] {
+        let cfg = SimConfig {
+            formation: FormationSpec::Random,
+            initiator: InitiatorSpec::Central,
+            ..flight(TopologySpec::Mesh, 9, seed)
+        };
+        let r = report(tracks(&simulate(&cfg).unwrap()));
+        assert_eq!(
+            r.verdict.topology,
+            Topology::Mesh,
+            "seed {seed}: {:?}",
+            r.verdict
+        );
+        assert!(r.verdict.confidence > 0.7, "seed {seed}: {:?}", r.verdict);
+    }
+    // A ring led from one drone is a chain whose ends may close: its one link beyond the tree
+    // is the ring's closing link, and it does not make a mesh.
+    for seed in [8, 12] {
+        let cfg = SimConfig {
+            initiator: InitiatorSpec::Fixed("1".into()),
+            ..flight(TopologySpec::Ring, 9, seed)
+        };
+        let r = report(tracks(&simulate(&cfg).unwrap()));
+        assert_eq!(
+            r.verdict.topology,
+            Topology::Ring,
+            "seed {seed}: {:?}",
+            r.verdict
+        );
+        assert!(
+            r.verdict.scores[&Topology::Mesh] < r.verdict.scores[&Topology::Ring],
+            "seed {seed}: {:?}",
+            r.verdict
+        );
+    }
 }
 
 #[test]

@@ -10,7 +10,7 @@ use std::sync::atomic::AtomicBool;
 
 use crate::cancel::{Cancel, Cancelled};
 use crate::cascade::{Cascades, adjacency, path_ends, ring_closure, sigmoid};
-use crate::classify::{Verdict, classify};
+use crate::classify::{MESH_REDUNDANCY, Verdict, classify_expecting};
 use crate::episodes::{Episode, episodes_from_turns};
 use crate::graph::{
     CARRIED, CommGraph, GraphEdge, Positions, START_HI, graph_from_episodes, graph_with_start,
@@ -396,6 +396,17 @@ const PROPOSED_LINK_ODDS: f64 = 9.0;
 const RESOLUTION_SDS: f64 = 1.5;
 /// Share of episodes with one initiator above which the flight counts as single-initiator.
 const SINGLE_INITIATOR_SHARE: f64 = 0.9;
+/// Weight beyond a spanning tree that makes a mesh when every manoeuvre started at one drone
+/// and drones at the same hop from it are not linked ([`leader_hiding_links`]), against
+/// [`MESH_REDUNDANCY`] otherwise: a mesh's links between drones at the same hop never carry a
+/// manoeuvre first and are unseen, so less of its redundancy shows, and one link beyond a tree
+/// that is not a ring's closing link is then more likely a mesh's than a mistake. Above 1,
+/// the weight of a ring's closing link alone. Only where every link is sure and the graph is
+/// no chain that may close into a ring (see `verdict_over`). Of the values tried, 1 made every
+/// ring read as well as a mesh; at 1.5 no verdict changed on seeds 1–12, 101–112, 201–212 and
+/// 301–324, and such meshes, read at 0.55 and right 16 times in 17, read at 0.74 (the README
+/// has the calibration tables).
+const HIDDEN_MESH_REDUNDANCY: f64 = 1.5;
 /// How much tree-like verdicts are trusted when every manoeuvre started at one drone and
 /// drones at the same hop from it are not linked (a link between them would never carry a
 /// manoeuvre first). It is a calibration, not a measurement of this flight: the share of such
@@ -1414,6 +1425,7 @@ fn verdict_over(
     active.dedup();
     let index: HashMap<&str, usize> = active.iter().enumerate().map(|(i, d)| (*d, i)).collect();
     let useful = useful_episodes(episodes);
+    let hiding = leader_hiding_links(episodes, graph).is_some();
     let classified = |edges: &[GraphEdge], ring_closure: Option<f64>| {
         let links: Vec<(usize, usize, f64)> = edges
             .iter()
@@ -1425,7 +1437,16 @@ fn verdict_over(
                 ))
             })
             .collect();
-        let mut verdict = classify(active.len(), &links, useful, params.tau);
+        // Links that never carried a manoeuvre first are unseen, so a mesh shows less of its
+        // redundancy, and a link the likelihood keeps for sure is then a mesh's more often than
+        // a mistake; a doubtful link is as often a tree's uncle, and a path that may close into
+        // a ring has one link beyond the tree that is the ring's: those keep the usual measure.
+        let redundancy = if hiding && ring_closure.is_none() && readings.is_empty() {
+            HIDDEN_MESH_REDUNDANCY
+        } else {
+            MESH_REDUNDANCY
+        };
+        let mut verdict = classify_expecting(active.len(), &links, useful, params.tau, redundancy);
         if let Some(p) = ring_closure {
             // A path that may close: the ring and the line share the one graph's score, in
             // the proportion the closing link's evidence gives.
@@ -1460,7 +1481,7 @@ fn verdict_over(
         verdict.discount(&[], 1.0, params.tau);
         return verdict;
     }
-    if leader_hiding_links(episodes, graph).is_some() {
+    if hiding {
         // Every manoeuvre took the same paths: a link that was never first cannot be seen,
         // so a tree-like graph may be a mesh in disguise.
         verdict.discount(

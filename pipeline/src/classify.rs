@@ -13,7 +13,8 @@
 //! `MAX_EXCHANGES` strongest left-out links are tried), each template taking its cheapest:
 //! which link of a cycle of equal weights a spanning tree leaves out is arbitrary, and a star
 //! with one extra link between two of its arms is a star whichever way. A mesh needs at least
-//! [`MESH_REDUNDANCY`] links' worth of weight beyond a spanning tree. The scores are scaled by
+//! [`MESH_REDUNDANCY`] links' worth of weight beyond a spanning tree (the caller may expect less,
+//! [`classify_expecting`], where some of a mesh's links cannot be seen). The scores are scaled by
 //! the amount of evidence (`1 − exp(−episodes / 3)`): one manoeuvre is not enough to be sure of
 //! anything. The best template wins when its score reaches τ; otherwise the verdict is
 //! `unknown`.
@@ -85,6 +86,18 @@ impl UnionFind {
 /// Classifies the graph over `n` nodes with weighted links `(a, b, weight in (0, 1])`, from
 /// `episodes` manoeuvres of evidence, with threshold `tau`.
 pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f64) -> Verdict {
+    classify_expecting(n, links, episodes, tau, MESH_REDUNDANCY)
+}
+
+/// [`classify`] with a mesh expected to show `mesh_redundancy` links' worth of weight beyond a
+/// spanning tree (where some of a mesh's links cannot be seen, less of it shows).
+pub fn classify_expecting(
+    n: usize,
+    links: &[(usize, usize, f64)],
+    episodes: usize,
+    tau: f64,
+    mesh_redundancy: f64,
+) -> Verdict {
     let links: Vec<Link> = links
         .iter()
         .filter(|l| l.0 != l.1 && l.0 < n && l.1 < n)
@@ -157,7 +170,7 @@ pub fn classify(n: usize, links: &[(usize, usize, f64)], episodes: usize, tau: f
         }
     }
     let [line, star, tree_cost] = best;
-    let mesh = joins + (MESH_REDUNDANCY - redundancy).max(0.0) * ADD_COST;
+    let mesh = joins + (mesh_redundancy - redundancy).max(0.0) * ADD_COST;
     let ring = ring_cost(n, &links);
 
     for (t, cost) in [
