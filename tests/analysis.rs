@@ -1063,13 +1063,20 @@ fn hops_that_vary_widely_are_learned_whole_and_a_star_stays_a_star() {
     }
 }
 
+/// The ring flight the settling tests relabel: the run, its true tracks and the drones' ids.
+fn settling_flight() -> (SimRun, Tracks, Vec<String>) {
+    let run = simulate(&flight(TopologySpec::Ring, 9, 21)).unwrap();
+    let truth = tracks(&run).clone();
+    let ids = truth.tracks.iter().map(|t| t.id.clone()).collect();
+    (run, truth, ids)
+}
+
 #[test]
 fn a_pass_the_motion_decided_wrong_is_undone_by_the_manoeuvres_timing() {
     use swarmtopo_pipeline::analysis::settle_encounters;
     use swarmtopo_pipeline::cancel::Cancel;
-    use swarmtopo_pipeline::track::{Encounter, exchange_after};
-    let run = simulate(&flight(TopologySpec::Ring, 9, 21)).unwrap();
-    let truth = tracks(&run).clone();
+    use swarmtopo_pipeline::track::exchange_after;
+    let (run, truth, ids) = settling_flight();
     // Two drones the ring does not link: with their futures exchanged half way through, each
     // one's later manoeuvres follow the other's neighbours.
     let linked = |a: &str, b: &str| {
@@ -1078,19 +1085,13 @@ fn a_pass_the_motion_decided_wrong_is_undone_by_the_manoeuvres_timing() {
             .iter()
             .any(|e| (e.0 == a && e.1 == b) || (e.0 == b && e.1 == a))
     };
-    let ids: Vec<String> = truth.tracks.iter().map(|t| t.id.clone()).collect();
     let (a, b) = ids
         .iter()
         .flat_map(|a| ids.iter().map(move |b| (a, b)))
         .find(|(a, b)| a != b && !linked(a, b))
         .map(|(a, b)| (a.clone(), b.clone()))
         .unwrap();
-    let at = |against: f64| Encounter {
-        a: a.clone(),
-        b: b.clone(),
-        t: 100.0,
-        against,
-    };
+    let at = |against: f64| encounter(&a, &b, 100.0, against);
     let cancel = Cancel::NEVER;
     let params = Params::default();
     let mut swapped = truth.clone();
@@ -1154,9 +1155,7 @@ fn a_pass_undone_in_place_of_the_same_pairs_later_one_is_moved_to_it() {
     use swarmtopo_pipeline::analysis::settle_encounters;
     use swarmtopo_pipeline::cancel::Cancel;
     use swarmtopo_pipeline::track::exchange_after;
-    let run = simulate(&flight(TopologySpec::Ring, 9, 21)).unwrap();
-    let truth = tracks(&run).clone();
-    let ids: Vec<String> = truth.tracks.iter().map(|t| t.id.clone()).collect();
+    let (_run, truth, ids) = settling_flight();
     let cancel = Cancel::NEVER;
     let params = Params::default();
     let at = encounter;
@@ -1205,9 +1204,7 @@ fn a_pass_decided_again_once_a_later_one_is_settled_gives_each_drone_back_its_ow
     use swarmtopo_pipeline::analysis::settle_encounters;
     use swarmtopo_pipeline::cancel::Cancel;
     use swarmtopo_pipeline::track::{Encounter, exchange_after};
-    let run = simulate(&flight(TopologySpec::Ring, 9, 21)).unwrap();
-    let truth = tracks(&run).clone();
-    let ids: Vec<String> = truth.tracks.iter().map(|t| t.id.clone()).collect();
+    let (_run, truth, ids) = settling_flight();
     let cancel = Cancel::NEVER;
     let params = Params::default();
     let gain = |tracks: &Tracks, e: &Encounter| timing_gain(tracks, e, &params);
